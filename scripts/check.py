@@ -1,0 +1,21 @@
+"""Rule `check`: validate a dataset and write its summary (fails on any problem)."""
+
+from perfcap.check import check_dataset, format_summary
+from perfcap.dataset import open_dataset
+from perfcap.errors import InputError
+from perfcap.io import atomic_output
+from perfcap.logs import run_stage
+
+
+def main() -> None:
+    spec = snakemake.params.dataset
+    dataset = open_dataset(spec["path"], format=spec["format"], frames=tuple(spec["frames"]))
+    report = check_dataset(dataset)
+    summary = format_summary(dataset, report)
+    if not report.ok:
+        raise InputError(f"{len(report.errors)} problem(s), first: {report.errors[0]}")
+    with atomic_output(snakemake.output[0]) as tmp:
+        tmp.write_text(summary + "\n")
+
+
+run_stage(main, snakemake.log[0])

@@ -1,0 +1,135 @@
+"""Up-front validation of a dataset: every problem as one line naming its file."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from perfcap.dataset import Dataset
+from perfcap.errors import InputError
+
+
+@dataclass
+class CheckReport:
+    """What :func:`check_dataset` found.
+
+    Attributes
+    ----------
+    errors : list of str
+        One line per problem, naming the file, camera or frame.
+    coverage : dict of str to float
+        Mean foreground fraction of each view's silhouettes.
+    model : str
+        Short description of the reference model, or 'absent'.
+    groundtruth : str
+        Short description of the ground truth, or 'absent'.
+    """
+
+    errors: list[str] = field(default_factory=list)
+    coverage: dict[str, float] = field(default_factory=dict)
+    model: str = "absent"
+    groundtruth: str = "absent"
+
+    @property
+    def ok(self) -> bool:
+        return not self.errors
+
+
+def check_dataset(dataset: Dataset, require_model: bool = False) -> CheckReport:
+    """Read every input of a dataset once and report all problems.
+
+    Parameters
+    ----------
+    dataset : Dataset
+        An opened dataset (cameras are validated when it opens).
+    require_model : bool
+        Report a missing reference model as an error.
+
+    Returns
+    -------
+    CheckReport
+    """
+    report = CheckReport()
+    for cam in dataset.cameras:
+        fractions = []
+        for frame in dataset.frames:
+            try:
+                mask = dataset.silhouette(cam.name, frame)
+            except InputError as exc:
+                report.errors.append(f"camera {cam.name}, frame {frame}: {exc}")
+                continue
+            fraction = float(mask.mean())
+            if fraction == 0.0:
+                path = dataset.silhouette_path(cam.name, frame)
+                report.errors.append(f"camera {cam.name}, frame {frame}: {path}: empty silhouette")
+            fractions.append(fraction)
+        report.coverage[cam.name] = float(np.mean(fractions)) if fractions else float("nan")
+    if dataset.has_model():
+        try:
+            model = dataset.model()
+            kind = "weights" if model.weights is not None else "part labels"
+            report.model = f"{len(model.vertices)} vertices, {len(model.faces)} faces, {kind}"
+        except InputError as exc:
+            report.errors.append(str(exc))
+            report.model = "unreadable"
+    elif require_model:
+        report.errors.append(f"{dataset.root / 'model' / 'mesh.ply'}: reference model not found")
+    try:
+        gt = dataset.groundtruth_joints()
+    except InputError as exc:
+        report.errors.append(str(exc))
+        gt = None
+    parts = []
+    if gt is not None:
+        frames = set(gt[0].tolist())
+        missing = [f for f in dataset.frames if f not in frames]
+        if missing:
+            report.errors.append(
+                f"{dataset.root / 'groundtruth' / 'joints.npz'}: no joints for frame(s) "
+                f"{_ranges(missing)}"
+            )
+        parts.append(f"joints for {len(frames)} frames")
+    meshes = sum(dataset.groundtruth_mesh_path(f) is not None for f in dataset.frames)
+    if meshes:
+        parts.append(f"meshes for {meshes} frames")
+    if parts:
+        report.groundtruth = ", ".join(parts)
+    return report
+
+
+def format_summary(dataset: Dataset, report: CheckReport) -> str:
+    """One screen describing a dataset and its check."""
+    frames = dataset.frames
+    sizes = sorted({f"{c.width}x{c.height}" for c in dataset.cameras})
+    lines = [
+        f"dataset   {dataset.name} ({dataset.format}) at {dataset.root}",
+        f"frames    {frames[0]}-{frames[-1]} ({len(frames)} frames, {dataset.fps:g} fps, "
+        f"up {dataset.up})",
+        f"cameras   {len(dataset.cameras)} at {', '.join(sizes)}",
+    ]
+    for cam in dataset.cameras:
+        cov = report.coverage.get(cam.name, float("nan"))
+        dist = "distortion" if cam.has_distortion else "no distortion"
+        lines.append(
+            f"  {cam.name:<12} f={cam.K[0, 0]:8.1f} centre=({cam.centre[0]:+.2f}, "
+            f"{cam.centre[1]:+.2f}, {cam.centre[2]:+.2f}) m  silhouette {100 * cov:5.2f}%  {dist}"
+        )
+    lines.append(f"model     {report.model}")
+    lines.append(f"truth     {report.groundtruth}")
+    lines.append("status    ok" if report.ok else f"status    {len(report.errors)} problem(s)")
+    return "\n".join(lines)
+
+
+def _ranges(values: list[int]) -> str:
+    """Compact '1-3, 7' notation for a sorted list of ints."""
+    out = []
+    start = prev = values[0]
+    for v in values[1:] + [None]:
+        if v is not None and v == prev + 1:
+            prev = v
+            continue
+        out.append(f"{start}" if start == prev else f"{start}-{prev}")
+        if v is not None:
+            start = prev = v
+    return ", ".join(out)

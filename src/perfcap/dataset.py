@@ -1,0 +1,644 @@
+"""Dataset access: one reader interface over the native layout and public layouts.
+
+A reader exposes ``name``, ``cameras``, ``frames``, ``fps``, ``up``,
+``silhouette(camera, frame)`` (a bool mask), ``silhouette_path(camera, frame)``,
+the reference model (:meth:`model`) and ground truth when present. The native
+layout is DESIGN.md section 4; :class:`VlasicDataset` reads Vlasic et al. (2008)
+folders in place.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from perfcap.cameras import Camera, check_calibration, from_projection_matrix
+from perfcap.errors import InputError
+from perfcap.io import atomic_output, load_npz, read_json, read_mesh, write_json, write_mesh
+from perfcap.skeleton import JOINT_NAMES, N_JOINTS, PARENTS, PART_JOINTS, parts_from_weights
+
+FORMAT_VERSION = 1
+FORMATS = ("native", "vlasic")
+UP_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
+PROJECTION_RESIDUAL_LIMIT = 1e-6
+"""Largest accepted relative residual when splitting a P matrix into K [R | t]."""
+
+
+@dataclass(frozen=True)
+class ReferenceModel:
+    """The subject's reference surface and skeleton at the first frame.
+
+    Attributes
+    ----------
+    vertices : (V, 3) float, metres
+    faces : (F, 3) int
+    joints : (15, 3) float, metres
+        Canonical joint order.
+    labels : (V,) int
+        Part of each vertex (a non-leaf joint index).
+    weights : (V, 15) float or None
+        Skinning weights in canonical order, when the dataset gives weights.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    joints: np.ndarray
+    labels: np.ndarray
+    weights: np.ndarray | None
+
+
+def read_silhouette(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Read a silhouette image of any bit depth or channel count as a bool mask.
+
+    Foreground is brighter than half the dtype's range (grey is the mean of the
+    colour channels, composited over black by alpha when there is one).
+
+    Parameters
+    ----------
+    path : path-like
+        Image file.
+    shape : (height, width), optional
+        Expected size; a mismatch raises :class:`InputError`.
+
+    Returns
+    -------
+    (height, width) bool
+    """
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: silhouette file not found")
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise InputError(f"{path}: unreadable image")
+    mask = threshold_image(image)
+    if shape is not None and mask.shape != tuple(shape):
+        raise InputError(
+            f"{path}: image is {mask.shape[1]}x{mask.shape[0]}, expected {shape[1]}x{shape[0]}"
+        )
+    return mask
+
+
+def threshold_image(image: np.ndarray) -> np.ndarray:
+    """Foreground mask of an image: grey brighter than half the dtype's range.
+
+    Grey is OpenCV's luminance of the colour channels, composited over black by
+    the alpha channel when there is one (2 or 4 channels).
+
+    Parameters
+    ----------
+    image : (H, W) or (H, W, C) array
+        Integer or float dtype (floats are taken to span 0..1); bool is accepted.
+
+    Returns
+    -------
+    (H, W) bool
+    """
+    import cv2
+
+    if image.dtype == bool:
+        image = image.astype(np.uint8)
+    if image.dtype not in (np.uint8, np.uint16, np.float32):
+        # cvtColor takes only these; other depths are rare and converted once.
+        full_in = np.iinfo(image.dtype).max if np.issubdtype(image.dtype, np.integer) else 1.0
+        image = (image.astype(np.float64) / full_in).astype(np.float32)
+    full = float(np.iinfo(image.dtype).max) if image.dtype != np.float32 else 1.0
+    if image.ndim == 2 or image.shape[2] == 1:
+        return image.reshape(image.shape[:2]) > full / 2
+    channels = image.shape[2]
+    if channels == 2:
+        grey, alpha = image[..., 0], image[..., 1]
+    elif channels == 3:
+        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) > full / 2
+    else:
+        grey, alpha = cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY), image[..., 3]
+    return grey.astype(np.float32) * alpha.astype(np.float32) > 0.5 * full * full
+
+
+def write_silhouette(path: str | Path, mask: np.ndarray) -> None:
+    """Write a bool mask as an 8-bit single-channel PNG (0 / 255), atomically."""
+    import cv2
+
+    with atomic_output(path) as tmp:
+        if not cv2.imwrite(str(tmp), np.where(mask, 255, 0).astype(np.uint8)):
+            raise OSError(f"{path}: could not write PNG")
+
+
+def frame_name(frame: int) -> str:
+    """The 6-digit file stem of a frame (``42 -> '000042'``)."""
+    return f"{int(frame):06d}"
+
+
+class Dataset:
+    """Common behaviour of every reader; subclasses set the attributes in ``__init__``."""
+
+    root: Path
+    name: str
+    cameras: list[Camera]
+    frames: list[int]
+    fps: float
+    up: str
+    format: str
+
+    def camera(self, camera: str | int) -> Camera:
+        """Look a camera up by name or index."""
+        if isinstance(camera, (int, np.integer)):
+            return self.cameras[int(camera)]
+        for cam in self.cameras:
+            if cam.name == camera:
+                return cam
+        raise InputError(f"{self.root}: no camera named {camera!r}")
+
+    def silhouette_path(self, camera: str | int, frame: int) -> Path:
+        """Path of the silhouette of one view and frame."""
+        raise NotImplementedError
+
+    def silhouette(self, camera: str | int, frame: int) -> np.ndarray:
+        """The silhouette of one view and frame as a ``(height, width)`` bool mask."""
+        cam = self.camera(camera)
+        self.check_frame(frame)
+        return read_silhouette(self.silhouette_path(cam.name, frame), (cam.height, cam.width))
+
+    def check_frame(self, frame: int) -> None:
+        """Raise :class:`InputError` if ``frame`` is not in the dataset."""
+        if frame not in self._frame_set:
+            raise InputError(
+                f"{self.root}: frame {frame} is outside the dataset's frames "
+                f"{self.frames[0]}-{self.frames[-1]}"
+            )
+
+    @property
+    def _frame_set(self) -> set[int]:
+        return set(self.frames)
+
+    def has_model(self) -> bool:
+        """Whether a reference model is present."""
+        return (self.root / "model" / "mesh.ply").is_file()
+
+    def model(self) -> ReferenceModel:
+        """Read the reference model (DESIGN.md section 4)."""
+        return read_model(self.root / "model")
+
+    def groundtruth_joints(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Ground-truth joints: ``frames (F,)`` and ``joints (F, 15, 3)`` metres, or None."""
+        path = self.root / "groundtruth" / "joints.npz"
+        if not path.is_file():
+            return None
+        data = load_npz(path, required=("frames", "joints"))
+        frames = data["frames"].astype(np.int64)
+        joints = data["joints"].astype(np.float64)
+        if joints.shape != (len(frames), N_JOINTS, 3):
+            raise InputError(
+                f"{path}: joints must have shape ({len(frames)}, {N_JOINTS}, 3), got {joints.shape}"
+            )
+        return frames, joints
+
+    def groundtruth_mesh_path(self, frame: int) -> Path | None:
+        """Path of the ground-truth mesh of a frame, or None when absent."""
+        path = self.root / "groundtruth" / "meshes" / f"{frame_name(frame)}.ply"
+        return path if path.is_file() else None
+
+
+class NativeDataset(Dataset):
+    """The native layout of DESIGN.md section 4.
+
+    Parameters
+    ----------
+    root : path-like
+        The dataset folder (holding ``dataset.json``).
+    frames : (first, last), optional
+        Restrict to an inclusive sub-range of the dataset's frames.
+    """
+
+    format = "native"
+
+    def __init__(self, root: str | Path, frames: tuple[int, int] | None = None) -> None:
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise InputError(f"{self.root}: dataset folder not found")
+        meta_path = self.root / "dataset.json"
+        meta = read_json(meta_path)
+        for key in ("name", "format_version", "frames"):
+            if key not in meta:
+                raise InputError(f"{meta_path}: missing key {key!r}")
+        if meta["format_version"] != FORMAT_VERSION:
+            raise InputError(
+                f"{meta_path}: format_version {meta['format_version']!r} is not supported "
+                f"(expected {FORMAT_VERSION})"
+            )
+        first, last = _frame_range(meta["frames"], meta_path)
+        self.meta = meta
+        self.name = str(meta["name"])
+        self.fps = float(meta.get("fps", 30.0))
+        self.up = str(meta.get("up", "+z"))
+        if self.up not in UP_AXES:
+            raise InputError(
+                f"{meta_path}: up must be one of {', '.join(UP_AXES)}, got {self.up!r}"
+            )
+        if frames is not None:
+            sub_first, sub_last = _frame_range(frames, "config frames")
+            if sub_first < first or sub_last > last:
+                raise InputError(
+                    f"{meta_path}: requested frames {sub_first}-{sub_last} are outside the "
+                    f"dataset's frames {first}-{last}"
+                )
+            first, last = sub_first, sub_last
+        self.frames = list(range(first, last + 1))
+        self.cameras = read_cameras(self.root / "cameras.json")
+
+    def silhouette_path(self, camera: str | int, frame: int) -> Path:
+        name = self.camera(camera).name
+        return self.root / "silhouettes" / name / f"{frame_name(frame)}.png"
+
+
+class VlasicDataset(Dataset):
+    """The layout of Vlasic et al. (2008), read in place.
+
+    ``calibration/Camera{i}.Pmat.cal`` holds a 3x4 projection matrix per view;
+    silhouettes are ``silhouettes/Silhouette{i}_{frame:04d}.png``. Image sizes
+    come from the first silhouette of each view. There is no reference model;
+    a ``model/`` folder in the native layout next to them is used when present.
+
+    Parameters
+    ----------
+    root : path-like
+        The sequence folder.
+    frames : (first, last), optional
+        Inclusive frame range; by default every frame with a silhouette in the
+        first view.
+    fps : float
+        Frame rate (the published sequences run at 30 Hz).
+    up : str
+        The world's up axis; these sequences are +Y up.
+    """
+
+    format = "vlasic"
+    _pattern = re.compile(r"Silhouette(\d+)_(\d+)\.png$")
+
+    def __init__(
+        self,
+        root: str | Path,
+        frames: tuple[int, int] | None = None,
+        fps: float = 30.0,
+        up: str = "+y",
+    ) -> None:
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise InputError(f"{self.root}: dataset folder not found")
+        calib_dir = self.root / "calibration"
+        files = sorted(calib_dir.glob("Camera*.Pmat.cal"), key=_camera_number)
+        if not files:
+            raise InputError(f"{calib_dir}: no Camera*.Pmat.cal files")
+        self.name = self.root.name
+        self.fps = float(fps)
+        self.up = up
+        self.meta = {"name": self.name, "format": "vlasic"}
+        self._numbers = {}
+        available: dict[int, set[int]] = {}
+        for path in sorted((self.root / "silhouettes").glob("Silhouette*_*.png")):
+            match = self._pattern.search(path.name)
+            if match:
+                available.setdefault(int(match.group(1)), set()).add(int(match.group(2)))
+        self.cameras = []
+        for path in files:
+            number = _camera_number(path)
+            name = f"Camera{number}"
+            P = _read_matrix(path, (3, 4))
+            if number not in available:
+                raise InputError(f"camera {name}: no silhouettes in {self.root / 'silhouettes'}")
+            first_frame = min(available[number])
+            size = _image_size(self._silhouette_file(number, first_frame))
+            camera, residual = from_projection_matrix(P, size[0], size[1], name=name)
+            if residual > PROJECTION_RESIDUAL_LIMIT:
+                raise InputError(
+                    f"{path}: projection matrix is not K [R | t] (residual {residual:.2g})"
+                )
+            self.cameras.append(camera)
+            self._numbers[name] = number
+        first_view = available[_camera_number(files[0])]
+        if frames is None:
+            first, last = min(first_view), max(first_view)
+        else:
+            first, last = _frame_range(frames, "config frames")
+        self.frames = list(range(first, last + 1))
+
+    def _silhouette_file(self, number: int, frame: int) -> Path:
+        return self.root / "silhouettes" / f"Silhouette{number}_{frame:04d}.png"
+
+    def silhouette_path(self, camera: str | int, frame: int) -> Path:
+        return self._silhouette_file(self._numbers[self.camera(camera).name], frame)
+
+
+def open_dataset(
+    path: str | Path, format: str = "native", frames: tuple[int, int] | None = None
+) -> Dataset:
+    """Open a dataset with the reader for its layout.
+
+    Parameters
+    ----------
+    path : path-like
+        Dataset folder.
+    format : {'native', 'vlasic'}
+        Layout.
+    frames : (first, last), optional
+        Inclusive frame sub-range.
+
+    Returns
+    -------
+    Dataset
+    """
+    if format == "native":
+        return NativeDataset(path, frames=frames)
+    if format == "vlasic":
+        return VlasicDataset(path, frames=frames)
+    raise InputError(f"unknown dataset format {format!r} (expected one of {', '.join(FORMATS)})")
+
+
+def list_frames(path: str | Path, format: str = "native") -> list[int]:
+    """The frames of a dataset, found cheaply (no image is opened).
+
+    Used when the workflow is parsed, which happens once per job on a cluster.
+
+    Parameters
+    ----------
+    path : path-like
+        Dataset folder.
+    format : {'native', 'vlasic'}
+
+    Returns
+    -------
+    list of int
+    """
+    path = Path(path)
+    if format == "native":
+        meta_path = path / "dataset.json"
+        first, last = _frame_range(read_json(meta_path).get("frames"), meta_path)
+        return list(range(first, last + 1))
+    if format == "vlasic":
+        calib = sorted((path / "calibration").glob("Camera*.Pmat.cal"), key=_camera_number)
+        if not calib:
+            raise InputError(f"{path / 'calibration'}: no Camera*.Pmat.cal files")
+        number = _camera_number(calib[0])
+        found = sorted(
+            int(m.group(2))
+            for p in (path / "silhouettes").glob(f"Silhouette{number}_*.png")
+            if (m := VlasicDataset._pattern.search(p.name))
+        )
+        if not found:
+            raise InputError(f"{path / 'silhouettes'}: no silhouettes for Camera{number}")
+        return list(range(found[0], found[-1] + 1))
+    raise InputError(f"unknown dataset format {format!r} (expected one of {', '.join(FORMATS)})")
+
+
+def read_cameras(path: str | Path) -> list[Camera]:
+    """Read and validate ``cameras.json``.
+
+    Parameters
+    ----------
+    path : path-like
+
+    Returns
+    -------
+    list of Camera
+    """
+    path = Path(path)
+    data = read_json(path)
+    if data.get("units", "m") != "m":
+        raise InputError(f"{path}: units must be 'm', got {data.get('units')!r}")
+    entries = data.get("cameras")
+    if not isinstance(entries, list) or not entries:
+        raise InputError(f"{path}: 'cameras' must be a non-empty list")
+    cameras = []
+    names = set()
+    for i, entry in enumerate(entries):
+        if not isinstance(entry, dict):
+            raise InputError(f"{path}: camera #{i} is not an object")
+        name = str(entry.get("name", f"#{i}"))
+        for key in ("name", "width", "height", "K", "R", "t"):
+            if key not in entry:
+                raise InputError(f"{path}: camera {name}: missing key {key!r}")
+        if name in names:
+            raise InputError(f"{path}: camera name {name!r} appears twice")
+        names.add(name)
+        dist = entry.get("dist")
+        try:
+            check_calibration(
+                name, entry["width"], entry["height"], entry["K"], entry["R"], entry["t"], dist
+            )
+        except InputError as exc:
+            raise InputError(f"{path}: {exc}") from None
+        cameras.append(
+            Camera(
+                name=name,
+                width=int(entry["width"]),
+                height=int(entry["height"]),
+                K=entry["K"],
+                R=entry["R"],
+                t=entry["t"],
+                dist=dist,
+            )
+        )
+    return cameras
+
+
+def write_cameras(path: str | Path, cameras: list[Camera]) -> None:
+    """Write ``cameras.json`` (metres)."""
+    write_json(path, {"units": "m", "cameras": [c.to_dict() for c in cameras]})
+
+
+def read_model(model_dir: str | Path) -> ReferenceModel:
+    """Read ``mesh.ply``, ``skeleton.json`` and ``skinning.npz`` of a reference model.
+
+    Joints are matched to the canonical order by name; skinning columns (or
+    labels) follow ``skeleton.json``'s order and are reordered accordingly.
+
+    Parameters
+    ----------
+    model_dir : path-like
+        The ``model/`` folder.
+
+    Returns
+    -------
+    ReferenceModel
+    """
+    model_dir = Path(model_dir)
+    vertices, faces, _ = read_mesh(model_dir / "mesh.ply")
+    if len(faces) == 0:
+        raise InputError(f"{model_dir / 'mesh.ply'}: mesh has no faces")
+    skel_path = model_dir / "skeleton.json"
+    order, joints = _read_skeleton(skel_path)
+    skin_path = model_dir / "skinning.npz"
+    data = load_npz(skin_path)
+    weights = None
+    if "weights" in data:
+        w = data["weights"].astype(np.float64)
+        if w.shape != (len(vertices), N_JOINTS):
+            raise InputError(
+                f"{skin_path}: weights must have shape ({len(vertices)}, {N_JOINTS}), got {w.shape}"
+            )
+        if not np.all(np.isfinite(w)) or w.min() < 0:
+            raise InputError(f"{skin_path}: weights must be finite and non-negative")
+        if np.abs(w.sum(axis=1) - 1.0).max() > 1e-3:
+            raise InputError(f"{skin_path}: weight rows must sum to 1")
+        weights = np.empty_like(w)
+        weights[:, order] = w
+        labels = parts_from_weights(weights)
+    elif "labels" in data:
+        raw = data["labels"].astype(np.int64)
+        if raw.shape != (len(vertices),):
+            raise InputError(
+                f"{skin_path}: labels must have shape ({len(vertices)},), got {raw.shape}"
+            )
+        if raw.min() < 0 or raw.max() >= N_JOINTS:
+            raise InputError(f"{skin_path}: labels must index the {N_JOINTS} joints")
+        labels = order[raw]
+        if not np.all(np.isin(labels, PART_JOINTS)):
+            raise InputError(f"{skin_path}: labels must name non-leaf joints only")
+    else:
+        raise InputError(f"{skin_path}: needs an array 'weights' or 'labels'")
+    return ReferenceModel(vertices, faces, joints, labels, weights)
+
+
+def write_model(
+    model_dir: str | Path,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    joints: np.ndarray,
+    weights: np.ndarray,
+) -> None:
+    """Write a reference model in canonical joint order.
+
+    Parameters
+    ----------
+    model_dir : path-like
+        Destination ``model/`` folder.
+    vertices : (V, 3) float, metres
+    faces : (F, 3) int
+    joints : (15, 3) float, metres
+    weights : (V, 15) float
+        Skinning weights, rows summing to 1.
+    """
+    from perfcap.io import save_npz
+
+    model_dir = Path(model_dir)
+    write_mesh(model_dir / "mesh.ply", vertices, faces)
+    skeleton = {
+        "joints": [
+            {
+                "name": JOINT_NAMES[j],
+                "parent": None if PARENTS[j] < 0 else JOINT_NAMES[PARENTS[j]],
+                "position": [float(x) for x in joints[j]],
+            }
+            for j in range(N_JOINTS)
+        ]
+    }
+    write_json(model_dir / "skeleton.json", skeleton)
+    save_npz(model_dir / "skinning.npz", {"weights": np.asarray(weights, dtype=np.float32)})
+
+
+def write_dataset_json(
+    root: str | Path, name: str, frames: tuple[int, int], fps: float, up: str = "+z", **extra
+) -> None:
+    """Write ``dataset.json``; ``extra`` keys record how the data was made."""
+    meta = {
+        "name": name,
+        "format_version": FORMAT_VERSION,
+        "frames": [int(frames[0]), int(frames[1])],
+        "fps": float(fps),
+        "up": up,
+    }
+    meta.update(extra)
+    write_json(Path(root) / "dataset.json", meta)
+
+
+def write_groundtruth_joints(root: str | Path, frames: np.ndarray, joints: np.ndarray) -> None:
+    """Write ``groundtruth/joints.npz``: ``frames (F,)`` int, ``joints (F, 15, 3)`` metres."""
+    from perfcap.io import save_npz
+
+    save_npz(
+        Path(root) / "groundtruth" / "joints.npz",
+        {"frames": np.asarray(frames, dtype=np.int64), "joints": np.asarray(joints, np.float32)},
+    )
+
+
+def _read_skeleton(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read skeleton.json; return the canonical index of each listed joint and canonical joints."""
+    data = read_json(path)
+    entries = data.get("joints")
+    if not isinstance(entries, list):
+        raise InputError(f"{path}: 'joints' must be a list")
+    names = [str(e.get("name")) if isinstance(e, dict) else None for e in entries]
+    unknown = [n for n in names if n not in JOINT_NAMES]
+    if unknown:
+        raise InputError(f"{path}: unknown joint name(s) {', '.join(map(str, unknown))}")
+    missing = [n for n in JOINT_NAMES if n not in names]
+    if missing:
+        raise InputError(f"{path}: missing joint(s) {', '.join(missing)}")
+    if len(names) != N_JOINTS:
+        raise InputError(f"{path}: expected {N_JOINTS} joints, got {len(names)}")
+    order = np.array([JOINT_NAMES.index(n) for n in names], dtype=np.int64)
+    joints = np.empty((N_JOINTS, 3))
+    for entry, j in zip(entries, order, strict=True):
+        expected = None if PARENTS[j] < 0 else JOINT_NAMES[PARENTS[j]]
+        if entry.get("parent") != expected:
+            raise InputError(
+                f"{path}: joint {JOINT_NAMES[j]} has parent {entry.get('parent')!r}, "
+                f"expected {expected!r}"
+            )
+        try:
+            position = np.asarray(entry.get("position"), dtype=np.float64)
+        except (TypeError, ValueError):
+            position = np.full(1, np.nan)
+        if position.shape != (3,) or not np.all(np.isfinite(position)):
+            raise InputError(f"{path}: joint {JOINT_NAMES[j]} needs a finite 3D position")
+        joints[j] = position
+    return order, joints
+
+
+def _frame_range(value: object, where: object) -> tuple[int, int]:
+    if (
+        not isinstance(value, (list, tuple))
+        or len(value) != 2
+        or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in value)
+    ):
+        raise InputError(f"{where}: frames must be [first, last] integers, got {value!r}")
+    first, last = int(value[0]), int(value[1])
+    if first < 0 or last < first:
+        raise InputError(f"{where}: frames [first, last] need 0 <= first <= last, got {value!r}")
+    return first, last
+
+
+def _camera_number(path: Path) -> int:
+    match = re.search(r"Camera(\d+)", path.name)
+    return int(match.group(1)) if match else -1
+
+
+def _read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
+    try:
+        values = np.array(path.read_text().split(), dtype=np.float64)
+    except (OSError, UnicodeDecodeError):
+        raise InputError(f"{path}: unreadable calibration file") from None
+    except ValueError:
+        raise InputError(f"{path}: calibration file has non-numeric entries") from None
+    if values.size != shape[0] * shape[1]:
+        raise InputError(
+            f"{path}: expected {shape[0] * shape[1]} numbers for a {shape[0]}x{shape[1]} "
+            f"matrix, got {values.size}"
+        )
+    if not np.all(np.isfinite(values)):
+        raise InputError(f"{path}: calibration has non-finite values")
+    return values.reshape(shape)
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an image, read from its header where possible."""
+    import cv2
+
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise InputError(f"{path}: unreadable image")
+    return int(image.shape[1]), int(image.shape[0])

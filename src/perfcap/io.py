@@ -1,0 +1,206 @@
+"""File helpers shared by every stage: atomic writes, NPZ without pickle, PLY meshes.
+
+A stage that is killed half-way must not leave a file that looks complete, so
+every writer goes through :func:`atomic_output`: the data is written next to the
+target and renamed into place only once it is whole.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+
+import numpy as np
+
+from perfcap.errors import InputError
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
+    """Yield a temporary path that is renamed to ``path`` when the block succeeds.
+
+    Parameters
+    ----------
+    path : path-like
+        Final destination; its parent folders are created.
+    suffix : str, optional
+        Suffix of the temporary file (some writers choose the format by it);
+        defaults to the suffix of ``path``.
+
+    Yields
+    ------
+    Path
+        Where to write. Removed if the block raises.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent
+    )
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, path)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+def save_npz(
+    path: str | os.PathLike, arrays: Mapping[str, np.ndarray], compress: bool = True
+) -> None:
+    """Write arrays to an NPZ file atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        Destination ``.npz``.
+    arrays : mapping of str to array
+        Contents; object arrays are refused so the file loads without pickle.
+    compress : bool
+        Use zip deflate.
+    """
+    for key, value in arrays.items():
+        if np.asarray(value).dtype == object:
+            raise TypeError(f"{path}: array {key!r} has dtype object; NPZ files are pickle-free")
+    writer = np.savez_compressed if compress else np.savez
+    with atomic_output(path) as tmp, open(tmp, "wb") as fh:
+        writer(fh, **{k: np.asarray(v) for k, v in arrays.items()})
+
+
+def load_npz(path: str | os.PathLike, required: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Read an NPZ file without pickle, checking that required keys exist.
+
+    Parameters
+    ----------
+    path : path-like
+        Source file.
+    required : tuple of str
+        Keys that must be present.
+
+    Returns
+    -------
+    dict of str to ndarray
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: file not found")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise InputError(f"{path}: not a readable NPZ file ({exc})") from None
+    missing = [k for k in required if k not in arrays]
+    if missing:
+        raise InputError(f"{path}: missing array(s) {', '.join(missing)}")
+    return arrays
+
+
+def read_json(path: str | os.PathLike) -> dict:
+    """Read a JSON object, turning a missing or malformed file into an :class:`InputError`.
+
+    Parameters
+    ----------
+    path : path-like
+
+    Returns
+    -------
+    dict
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: file not found")
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a JSON object at the top level")
+    return data
+
+
+def write_json(path: str | os.PathLike, data: object) -> None:
+    """Write JSON atomically with stable formatting."""
+    with atomic_output(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
+
+
+def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Read a triangle mesh (PLY, OBJ, ...) exactly as stored.
+
+    Parameters
+    ----------
+    path : path-like
+
+    Returns
+    -------
+    vertices : (V, 3) float64, metres
+    faces : (F, 3) int64
+    normals : (V, 3) float64 or None
+        Vertex normals when the file stores them.
+    """
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: file not found")
+    try:
+        mesh = trimesh.load(path, process=False, force="mesh")
+    except Exception as exc:  # trimesh raises many types for corrupt files
+        raise InputError(f"{path}: not a readable mesh ({type(exc).__name__}: {exc})") from None
+    vertices = np.asarray(mesh.vertices, dtype=np.float64).reshape(-1, 3)
+    faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+    normals = None
+    ply = mesh.metadata.get("_ply_raw", {}).get("vertex", {}).get("data") if mesh.metadata else None
+    if ply is not None and all(k in ply.dtype.names for k in ("nx", "ny", "nz")):
+        normals = np.column_stack([ply["nx"], ply["ny"], ply["nz"]]).astype(np.float64)
+    if not np.all(np.isfinite(vertices)):
+        raise InputError(f"{path}: mesh has non-finite vertex coordinates")
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise InputError(f"{path}: mesh faces index missing vertices")
+    return vertices, faces, normals
+
+
+def write_mesh(
+    path: str | os.PathLike,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    normals: np.ndarray | None = None,
+) -> None:
+    """Write a binary PLY mesh atomically (float32 vertices, optional normals).
+
+    Parameters
+    ----------
+    path : path-like
+        Destination ``.ply``.
+    vertices : (V, 3) float, metres
+    faces : (F, 3) int
+    normals : (V, 3) float, optional
+        Unit vertex normals, stored as ``nx ny nz``.
+    """
+    vertices = np.asarray(vertices, dtype=np.float32).reshape(-1, 3)
+    faces = np.asarray(faces, dtype=np.int32).reshape(-1, 3)
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if normals is not None:
+        fields += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
+    vdata = np.empty(len(vertices), dtype=fields)
+    vdata["x"], vdata["y"], vdata["z"] = vertices.T
+    if normals is not None:
+        n = np.asarray(normals, dtype=np.float32).reshape(-1, 3)
+        vdata["nx"], vdata["ny"], vdata["nz"] = n.T
+    fdata = np.empty(len(faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])
+    fdata["n"] = 3
+    fdata["v"] = faces
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(vertices)}"]
+    header += [f"property float {name}" for name, _ in fields]
+    header += [f"element face {len(faces)}", "property list uchar int vertex_indices", "end_header"]
+    with atomic_output(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(("\n".join(header) + "\n").encode("ascii"))
+        fh.write(vdata.tobytes())
+        fh.write(fdata.tobytes())

@@ -1,0 +1,301 @@
+"""Dataset readers and writers, `perfcap check`, and every bad-input message."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from perfcap.cameras import Camera
+from perfcap.check import check_dataset
+from perfcap.cli import main
+from perfcap.dataset import (
+    NativeDataset,
+    open_dataset,
+    read_silhouette,
+    threshold_image,
+    write_cameras,
+    write_dataset_json,
+    write_groundtruth_joints,
+    write_model,
+    write_silhouette,
+)
+from perfcap.errors import InputError
+from perfcap.skeleton import JOINT_NAMES, N_JOINTS
+
+W, H = 64, 48
+
+
+def tiny_cameras() -> list[Camera]:
+    K = [[60.0, 0.0, 31.5], [0.0, 60.0, 23.5], [0.0, 0.0, 1.0]]
+    cams = []
+    for i, angle in enumerate((0.0, np.pi / 2)):
+        c, s = np.cos(angle), np.sin(angle)
+        # Looking at the origin from 3 m along +x rotated about z, +z up (v down).
+        centre = 3.0 * np.array([c, s, 0.0])
+        z = -centre / 3.0
+        x = np.array([-s, c, 0.0])
+        y = np.cross(z, x)
+        R = np.stack([x, y, z])
+        cams.append(Camera(f"cam{i}", W, H, K, R, -R @ centre))
+    return cams
+
+
+def disc(cx: float, cy: float, r: float) -> np.ndarray:
+    v, u = np.mgrid[0:H, 0:W]
+    return (u - cx) ** 2 + (v - cy) ** 2 <= r * r
+
+
+@pytest.fixture
+def native(tmp_path: Path) -> Path:
+    """A 2-view, 3-frame native dataset with model and ground truth."""
+    root = tmp_path / "ds"
+    cams = tiny_cameras()
+    write_dataset_json(root, "tiny", (0, 2), 25.0)
+    write_cameras(root / "cameras.json", cams)
+    for cam in cams:
+        for f in range(3):
+            write_silhouette(root / "silhouettes" / cam.name / f"{f:06d}.png", disc(32, 24, 8))
+    rng = np.random.default_rng(0)
+    verts = rng.normal(size=(10, 3))
+    faces = np.array([[0, 1, 2], [2, 3, 4], [5, 6, 7]])
+    weights = rng.uniform(size=(10, N_JOINTS))
+    weights /= weights.sum(axis=1, keepdims=True)
+    write_model(root / "model", verts, faces, rng.normal(size=(N_JOINTS, 3)), weights)
+    write_groundtruth_joints(root, np.arange(3), np.zeros((3, N_JOINTS, 3)))
+    return root
+
+
+def test_native_round_trip(native: Path):
+    ds = open_dataset(native)
+    assert ds.name == "tiny" and ds.frames == [0, 1, 2] and ds.fps == 25.0
+    cams = tiny_cameras()
+    for a, b in zip(ds.cameras, cams, strict=True):
+        np.testing.assert_allclose(a.K, b.K)
+        np.testing.assert_allclose(a.R, b.R, atol=1e-12)
+    np.testing.assert_array_equal(ds.silhouette("cam1", 2), disc(32, 24, 8))
+    model = ds.model()
+    assert model.vertices.shape == (10, 3) and model.weights.shape == (10, N_JOINTS)
+    frames, joints = ds.groundtruth_joints()
+    assert joints.shape == (3, N_JOINTS, 3)
+    assert check_dataset(ds).ok
+
+
+def test_skeleton_in_any_order_is_reordered(native: Path):
+    ds = open_dataset(native)
+    model = ds.model()
+    skel = json.loads((native / "model" / "skeleton.json").read_text())
+    perm = np.random.default_rng(1).permutation(N_JOINTS)
+    skel["joints"] = [skel["joints"][i] for i in perm]
+    (native / "model" / "skeleton.json").write_text(json.dumps(skel))
+    np.savez(native / "model" / "skinning.npz", weights=model.weights[:, perm])
+    again = ds.model()
+    np.testing.assert_allclose(again.joints, model.joints)
+    np.testing.assert_allclose(again.weights, model.weights)
+    np.testing.assert_array_equal(again.labels, model.labels)
+
+
+@pytest.mark.parametrize("image_kind", ["gray8", "gray16", "bgr", "bgra", "float"])
+def test_silhouettes_of_any_depth(tmp_path: Path, image_kind: str):
+    mask = disc(20, 20, 10)
+    if image_kind == "gray8":
+        img = np.where(mask, 200, 30).astype(np.uint8)
+    elif image_kind == "gray16":
+        img = np.where(mask, 40000, 20000).astype(np.uint16)
+    elif image_kind == "bgr":
+        img = np.repeat(np.where(mask, 180, 60).astype(np.uint8)[..., None], 3, axis=2)
+    elif image_kind == "bgra":
+        img = np.full((H, W, 4), 255, np.uint8)
+        img[..., 3] = np.where(mask, 255, 0)
+    else:
+        img = np.where(mask, 0.9, 0.1).astype(np.float32)
+        np.testing.assert_array_equal(threshold_image(img), mask)
+        return
+    path = tmp_path / "s.png"
+    cv2.imwrite(str(path), img)
+    np.testing.assert_array_equal(read_silhouette(path), mask)
+
+
+def errors_of(root: Path) -> list[str]:
+    return check_dataset(NativeDataset(root)).errors
+
+
+def test_missing_silhouette(native: Path):
+    path = native / "silhouettes" / "cam0" / "000001.png"
+    path.unlink()
+    assert errors_of(native) == [f"camera cam0, frame 1: {path}: silhouette file not found"]
+
+
+def test_corrupt_silhouette(native: Path):
+    path = native / "silhouettes" / "cam1" / "000002.png"
+    path.write_bytes(b"\x89PNG not really")
+    assert errors_of(native) == [f"camera cam1, frame 2: {path}: unreadable image"]
+
+
+def test_wrong_size_silhouette(native: Path):
+    path = native / "silhouettes" / "cam1" / "000000.png"
+    cv2.imwrite(str(path), np.zeros((10, 20), np.uint8))
+    assert errors_of(native) == [f"camera cam1, frame 0: {path}: image is 20x10, expected {W}x{H}"]
+
+
+def test_empty_silhouette(native: Path):
+    path = native / "silhouettes" / "cam0" / "000002.png"
+    write_silhouette(path, np.zeros((H, W), bool))
+    assert errors_of(native) == [f"camera cam0, frame 2: {path}: empty silhouette"]
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda c: c["cameras"][1].update(R=np.diag([1, -1, 1]).tolist()), "camera cam1: R is not"),
+        (
+            lambda c: c["cameras"][0].update(K=[[0, 0, 1], [0, 1, 1], [0, 0, 1]]),
+            "camera cam0: focal",
+        ),
+        (lambda c: c["cameras"][0].pop("t"), "camera cam0: missing key 't'"),
+        (lambda c: c["cameras"][0].update(t=[0, 1]), "camera cam0: t must have shape (3,)"),
+        (lambda c: c.update(cameras=[]), "'cameras' must be a non-empty list"),
+    ],
+)
+def test_bad_calibration(native: Path, edit, message):
+    path = native / "cameras.json"
+    cams = json.loads(path.read_text())
+    edit(cams)
+    path.write_text(json.dumps(cams))
+    with pytest.raises(InputError) as err:
+        NativeDataset(native)
+    assert str(err.value).startswith(f"{path}: ")
+    assert message in str(err.value)
+
+
+def test_non_finite_calibration_from_json(native: Path):
+    path = native / "cameras.json"
+    path.write_text(path.read_text().replace("60.0", "NaN", 1))
+    with pytest.raises(InputError, match=r"camera cam0: K has non-finite values"):
+        NativeDataset(native)
+
+
+def test_bad_dataset_json(native: Path):
+    path = native / "dataset.json"
+    path.write_text("{broken")
+    with pytest.raises(InputError, match=rf"^{path}: not valid JSON"):
+        NativeDataset(native)
+    path.write_text(json.dumps({"name": "x", "format_version": 1}))
+    with pytest.raises(InputError, match=rf"^{path}: missing key 'frames'"):
+        NativeDataset(native)
+    path.write_text(json.dumps({"name": "x", "format_version": 1, "frames": [3, 1]}))
+    with pytest.raises(InputError, match=r"need 0 <= first <= last"):
+        NativeDataset(native)
+    (native / "dataset.json").unlink()
+    with pytest.raises(InputError, match=rf"^{path}: file not found"):
+        NativeDataset(native)
+
+
+def test_bad_model_files(native: Path):
+    skel = native / "model" / "skeleton.json"
+    data = json.loads(skel.read_text())
+    data["joints"] = data["joints"][:-1]
+    skel.write_text(json.dumps(data))
+    report = check_dataset(NativeDataset(native))
+    assert report.errors == [f"{skel}: missing joint(s) {JOINT_NAMES[-1]}"]
+    data = json.loads(skel.read_text())
+    data["joints"].append({"name": JOINT_NAMES[-1], "parent": "pelvis", "position": [0, 0, 0]})
+    skel.write_text(json.dumps(data))
+    with pytest.raises(InputError, match="joint ankle_r has parent 'pelvis', expected 'knee_r'"):
+        NativeDataset(native).model()
+    data["joints"][-1]["parent"] = "knee_r"
+    skel.write_text(json.dumps(data))
+    np.savez(native / "model" / "skinning.npz", weights=np.ones((10, 3)))
+    with pytest.raises(InputError, match=r"skinning.npz: weights must have shape \(10, 15\)"):
+        NativeDataset(native).model()
+    np.savez(native / "model" / "skinning.npz", labels=np.full(10, 2))
+    with pytest.raises(InputError, match="labels must name non-leaf joints only"):
+        NativeDataset(native).model()
+    (native / "model" / "mesh.ply").write_bytes(b"ply\nformat nonsense\n")
+    with pytest.raises(InputError, match=r"mesh.ply: not a readable mesh"):
+        NativeDataset(native).model()
+
+
+def test_cli_check_native(native: Path, capsys):
+    assert main(["check", str(native)]) == 0
+    out = capsys.readouterr().out
+    assert "cameras   2 at 64x48" in out and "status    ok" in out
+    (native / "silhouettes" / "cam0" / "000001.png").unlink()
+    assert main(["check", str(native)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        f"error: camera cam0, frame 1: {native}/silhouettes/cam0/000001.png: "
+        "silhouette file not found"
+    ]
+
+
+def test_cli_user_error_is_one_line(tmp_path: Path, capsys):
+    assert main(["check", str(tmp_path / "nowhere")]) == 2
+    assert (
+        capsys.readouterr().err
+        == f"perfcap: error: {tmp_path / 'nowhere'}: dataset folder not found\n"
+    )
+
+
+# --- the real Vlasic crane sequence -------------------------------------------------
+
+
+def test_crane_summary(crane_dir: Path, capsys):
+    assert main(["check", str(crane_dir), "--format", "vlasic"]) == 0
+    out = capsys.readouterr().out
+    assert "frames    0-19 (20 frames" in out
+    assert "cameras   8 at 1600x1200" in out
+    assert "status    ok" in out
+
+
+def test_crane_cameras_agree_with_projection_matrices(crane_dir: Path):
+    ds = open_dataset(crane_dir, format="vlasic")
+    for cam in ds.cameras:
+        number = int(cam.name.removeprefix("Camera"))
+        P = np.loadtxt(crane_dir / "calibration" / f"Camera{number}.Pmat.cal")
+        # The centre is P's right null vector.
+        _, _, vt = np.linalg.svd(P)
+        centre = vt[-1, :3] / vt[-1, 3]
+        np.testing.assert_allclose(cam.centre, centre, atol=1e-6)
+        X = np.random.default_rng(0).uniform(-1, 1, size=(20, 3)) + [0, 1, 0]
+        h = np.column_stack([X, np.ones(20)]) @ P.T
+        pix, _ = cam.project(X)
+        np.testing.assert_allclose(pix, h[:, :2] / h[:, 2:], atol=1e-6)
+
+
+def test_crane_silhouette_rays_meet(crane_dir: Path):
+    ds = open_dataset(crane_dir, format="vlasic")
+    for frame in (0, 19):
+        origins, dirs = [], []
+        for cam in ds.cameras:
+            mask = ds.silhouette(cam.name, frame)
+            v, u = np.nonzero(mask)
+            o, d = cam.rays(np.array([[u.mean(), v.mean()]]))
+            origins.append(o)
+            dirs.append(d[0])
+        origins, dirs = np.array(origins), np.array(dirs)
+        # Least-squares point closest to all rays.
+        proj = np.eye(3) - dirs[:, :, None] * dirs[:, None, :]
+        point = np.linalg.solve(proj.sum(0), np.einsum("nij,nj->i", proj, origins))
+        offsets = point - origins
+        dist = np.linalg.norm(offsets - (offsets * dirs).sum(1, keepdims=True) * dirs, axis=1)
+        assert dist.max() < 0.3, dist
+        assert 0.0 < point[1] < 2.0  # +Y up: the subject's centre is above the floor
+
+
+def test_crane_bad_calibration_file(crane_dir: Path, tmp_path: Path):
+    root = tmp_path / "crane"
+    (root / "calibration").mkdir(parents=True)
+    (root / "silhouettes").symlink_to(crane_dir / "silhouettes")
+    for f in (crane_dir / "calibration").iterdir():
+        (root / "calibration" / f.name).write_text(f.read_text())
+    bad = root / "calibration" / "Camera3.Pmat.cal"
+    bad.write_text("1 2 3\n4 5 6\n")
+    with pytest.raises(InputError, match=rf"^{bad}: expected 12 numbers for a 3x4 matrix, got 6$"):
+        open_dataset(root, format="vlasic")
+    bad.write_text("1 2 x 4\n" * 3)
+    with pytest.raises(InputError, match=rf"^{bad}: calibration file has non-numeric entries$"):
+        open_dataset(root, format="vlasic")

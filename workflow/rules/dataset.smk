@@ -1,0 +1,16 @@
+# Dataset validation: the summary of `perfcap check`, failing on any bad input.
+
+
+rule check:
+    input:
+        dataset_input,
+    output:
+        "results/{ds}/check.txt",
+    params:
+        dataset=dataset_spec,
+    log:
+        "results/{ds}/logs/check.log",
+    conda:
+        "../envs/perfcap.yaml"
+    script:
+        "../../scripts/check.py"

@@ -10,7 +10,7 @@ from perfcap.logs import run_stage
 def main() -> None:
     spec = snakemake.params.dataset
     dataset = open_dataset(spec["path"], format=spec["format"], frames=tuple(spec["frames"]))
-    report = check_dataset(dataset)
+    report = check_dataset(dataset, allow_missing=snakemake.params.allow_missing)
     summary = format_summary(dataset, report)
     if not report.ok:
         raise InputError(f"{len(report.errors)} problem(s), first: {report.errors[0]}")

@@ -18,6 +18,8 @@ class CheckReport:
     ----------
     errors : list of str
         One line per problem, naming the file, camera or frame.
+    missing : list of (str, int)
+        Camera and frame of each absent silhouette accepted as a missing view.
     coverage : dict of str to float
         Mean foreground fraction of each view's silhouettes.
     model : str
@@ -27,6 +29,7 @@ class CheckReport:
     """
 
     errors: list[str] = field(default_factory=list)
+    missing: list[tuple[str, int]] = field(default_factory=list)
     coverage: dict[str, float] = field(default_factory=dict)
     model: str = "absent"
     groundtruth: str = "absent"
@@ -36,7 +39,9 @@ class CheckReport:
         return not self.errors
 
 
-def check_dataset(dataset: Dataset, require_model: bool = False) -> CheckReport:
+def check_dataset(
+    dataset: Dataset, require_model: bool = False, allow_missing: bool = False
+) -> CheckReport:
     """Read every input of a dataset once and report all problems.
 
     Parameters
@@ -45,6 +50,9 @@ def check_dataset(dataset: Dataset, require_model: bool = False) -> CheckReport:
         An opened dataset (cameras are validated when it opens).
     require_model : bool
         Report a missing reference model as an error.
+    allow_missing : bool
+        Accept absent silhouette files as missing views (the hull carves with the
+        other views) instead of reporting them as errors.
 
     Returns
     -------
@@ -54,6 +62,9 @@ def check_dataset(dataset: Dataset, require_model: bool = False) -> CheckReport:
     for cam in dataset.cameras:
         fractions = []
         for frame in dataset.frames:
+            if allow_missing and not dataset.silhouette_path(cam.name, frame).exists():
+                report.missing.append((cam.name, frame))
+                continue
             try:
                 mask = dataset.silhouette(cam.name, frame)
             except InputError as exc:
@@ -114,6 +125,12 @@ def format_summary(dataset: Dataset, report: CheckReport) -> str:
         lines.append(
             f"  {cam.name:<12} f={cam.K[0, 0]:8.1f} centre=({cam.centre[0]:+.2f}, "
             f"{cam.centre[1]:+.2f}, {cam.centre[2]:+.2f}) m  silhouette {100 * cov:5.2f}%  {dist}"
+        )
+    if report.missing:
+        views = sorted({cam for cam, _ in report.missing})
+        lines.append(
+            f"missing   {len(report.missing)} silhouette(s) accepted as missing views "
+            f"({', '.join(views)})"
         )
     lines.append(f"model     {report.model}")
     lines.append(f"truth     {report.groundtruth}")

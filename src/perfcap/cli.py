@@ -36,7 +36,9 @@ def cmd_check(args: argparse.Namespace) -> int:
     from perfcap.check import check_dataset, format_summary
 
     dataset = _open(args)
-    report = check_dataset(dataset, require_model=args.require_model)
+    report = check_dataset(
+        dataset, require_model=args.require_model, allow_missing=args.allow_missing
+    )
     print(format_summary(dataset, report))
     for line in report.errors[:MAX_ERRORS_SHOWN]:
         print(f"error: {line}", file=sys.stderr)
@@ -69,6 +71,43 @@ def cmd_cameras(args: argparse.Namespace) -> int:
     return 0
 
 
+SYNTH_FLAGS = (
+    ("motion", str),
+    ("frames", int),
+    ("fps", float),
+    ("speed", float),
+    ("build", str),
+    ("rig", str),
+    ("cameras", int),
+    ("radius", float),
+    ("width", int),
+    ("height", int),
+    ("seed", int),
+    ("bvh", str),
+    ("bvh_start", int),
+)
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    from perfcap.config import deep_merge, section_defaults, set_dotted, validate_section
+    from perfcap.logs import configure
+    from perfcap.synth import write_synthetic_dataset
+
+    params = section_defaults("synth")
+    for key, _ in SYNTH_FLAGS:
+        value = getattr(args, key)
+        if value is not None:
+            params[key] = value
+    for assignment in args.set or []:
+        update: dict = {}
+        set_dotted(update, assignment)
+        params = deep_merge(params, update)
+    validate_section(params, "synth")
+    configure()
+    write_synthetic_dataset(args.out, params, name=args.name)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="perfcap", description="Marker-less performance capture, one stage at a time."
@@ -78,12 +117,30 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check", help="validate a dataset and print a summary")
     _add_dataset_args(p)
     p.add_argument("--require-model", action="store_true", help="a missing model is an error")
+    p.add_argument(
+        "--allow-missing",
+        action="store_true",
+        help="accept absent silhouettes as missing views instead of errors",
+    )
     p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("cameras", help="print a dataset's cameras or convert them to JSON")
     _add_dataset_args(p)
     p.add_argument("--json", metavar="FILE", help="write the cameras as native cameras.json")
     p.set_defaults(func=cmd_cameras)
+
+    p = sub.add_parser("synth", help="render a synthetic dataset with ground truth")
+    p.add_argument("--out", required=True, help="destination dataset folder")
+    p.add_argument("--name", default="synthetic", help="dataset name")
+    for key, kind in SYNTH_FLAGS:
+        p.add_argument("--" + key.replace("_", "-"), dest=key, type=kind, help=f"synth.{key}")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="any synth key, dotted for nested ones (e.g. noise.blobs=3); repeatable",
+    )
+    p.set_defaults(func=cmd_synth)
     return parser
 
 

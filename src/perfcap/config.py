@@ -58,6 +58,48 @@ def validate_config(config: dict, schema_path: str | None = None) -> None:
     raise InputError(f"config: {_location(error)}: {error.message}")
 
 
+def validate_section(params: dict, section: str, schema_path: str | None = None) -> None:
+    """Raise :class:`InputError` if a parameter section does not fit the schema.
+
+    Parameters
+    ----------
+    params : dict
+        Values of the section (e.g. built from command-line flags).
+    section : str
+        Top-level section name, e.g. ``'synth'``.
+    schema_path : str, optional
+        Schema file; defaults to the workflow's.
+    """
+    import jsonschema
+
+    schema = load_schema(str(schema_path) if schema_path else None)
+    sub = {"$defs": schema.get("$defs", {}), **schema["properties"][section]}
+    errors = list(jsonschema.Draft202012Validator(sub).iter_errors(params))
+    if errors:
+        error = jsonschema.exceptions.best_match(errors)
+        where = ".".join([section, *map(str, error.absolute_path)])
+        raise InputError(f"{where}: {error.message}")
+
+
+def set_dotted(params: dict, assignment: str) -> None:
+    """Apply ``key.sub=value`` (value parsed as YAML) to a nested dict in place."""
+    import yaml
+
+    key, sep, raw = assignment.partition("=")
+    if not sep or not key:
+        raise InputError(f"--set {assignment!r}: expected KEY=VALUE")
+    *parents, leaf = key.split(".")
+    node = params
+    for part in parents:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise InputError(f"--set {assignment!r}: {part} is not a section")
+    try:
+        node[leaf] = yaml.safe_load(raw)
+    except yaml.YAMLError:
+        raise InputError(f"--set {assignment!r}: value is not valid YAML") from None
+
+
 def deep_merge(base: dict, update: dict) -> dict:
     """Recursively merge ``update`` into a copy of ``base`` (dicts merge, other values replace)."""
     out = copy.deepcopy(base)

@@ -84,6 +84,13 @@ def dataset_spec(wildcards):
     return {"path": dataset_dir(ds), "format": dataset_format(ds), "frames": dataset_frame_range(ds)}
 
 
+def allows_missing_views(wildcards):
+    """Whether absent silhouettes are expected (a synthetic dataset with dropped views)."""
+    if is_synthetic(wildcards.ds):
+        return bool(synth_params(wildcards)["noise"]["dropped_views"])
+    return False
+
+
 def synth_params(wildcards):
     """Effective synth parameters of a dataset."""
     return stage_params(config, wildcards.ds, "synth", CONFIG_SCHEMA)

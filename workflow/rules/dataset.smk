@@ -8,6 +8,7 @@ rule check:
         "results/{ds}/check.txt",
     params:
         dataset=dataset_spec,
+        allow_missing=allows_missing_views,
     log:
         "results/{ds}/logs/check.log",
     conda:

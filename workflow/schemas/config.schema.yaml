@@ -96,9 +96,9 @@ properties:
       noise:
         boundary_px: 0.0
         holes: 0
-        hole_radius_px: 0.0
+        hole_radius_px: 8.0
         blobs: 0
-        blob_radius_px: 0.0
+        blob_radius_px: 8.0
         occluder_fraction: 0.0
         occluder_views: []
         dropped_views: []

@@ -1,0 +1,352 @@
+"""Synthetic multi-view sequences with exact ground truth.
+
+A built-in body (:mod:`perfcap.body`) plays a motion (:mod:`perfcap.motion`), is
+filmed by a camera rig and rendered into silhouettes (:mod:`perfcap.render`),
+optionally degraded by noise; the result is written in the native dataset layout
+with the ground-truth joints and meshes, so every stage can be measured.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from perfcap.body import Body, forward_kinematics, load_body, skin
+from perfcap.cameras import Camera
+from perfcap.dataset import (
+    frame_name,
+    write_cameras,
+    write_dataset_json,
+    write_groundtruth_joints,
+    write_model,
+    write_silhouette,
+)
+from perfcap.errors import InputError
+from perfcap.io import atomic_output, write_mesh
+
+logger = logging.getLogger("perfcap")
+
+RIGS = ("ring", "humaneva")
+FRAME_MARGIN = 0.08
+"""Fraction of the half image kept free around the subject's bounding box."""
+
+
+def look_at(
+    centre: np.ndarray, target: np.ndarray, up: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """World-to-camera rotation and translation of a camera at ``centre`` facing ``target``.
+
+    The image's ``v`` axis points as close to ``-up`` as possible (OpenCV: v down).
+
+    Parameters
+    ----------
+    centre : (3,) float, metres
+        Optical centre.
+    target : (3,) float, metres
+        Point on the optical axis.
+    up : (3,) float
+        World up direction.
+
+    Returns
+    -------
+    R : (3, 3) float
+    t : (3,) float, metres
+    """
+    z = np.asarray(target, float) - np.asarray(centre, float)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("look_at: viewing direction is parallel to up")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    return R, -R @ np.asarray(centre, float)
+
+
+def rig_centres(
+    rig: str, n_cameras: int, radius: float, heights: list[float], target: np.ndarray
+) -> np.ndarray:
+    """Camera positions of a layout around ``target`` (+Z up).
+
+    Parameters
+    ----------
+    rig : {'ring', 'humaneva'}
+        ``ring``: ``n_cameras`` evenly spaced in azimuth, the first in front of
+        the subject (who faces -Y). ``humaneva``: 4 cameras at the corners of the
+        capture area, as in HumanEva-II.
+    n_cameras : int
+        Cameras in a ring.
+    radius : float, metres
+        Horizontal distance from ``target``.
+    heights : list of float, metres
+        Camera heights above the floor, cycled over the cameras.
+    target : (3,) float, metres
+        Centre of the capture volume.
+
+    Returns
+    -------
+    (N, 3) float, metres
+    """
+    if rig == "ring":
+        if n_cameras < 1:
+            raise InputError(f"synth: a ring needs at least 1 camera, got {n_cameras}")
+        azimuth = -np.pi / 2 + 2 * np.pi * np.arange(n_cameras) / n_cameras
+    elif rig == "humaneva":
+        azimuth = np.pi / 4 + np.pi / 2 * np.arange(4)
+    else:
+        raise InputError(f"synth: unknown rig {rig!r} (expected one of {', '.join(RIGS)})")
+    z = np.resize(np.asarray(heights, dtype=float), len(azimuth))
+    return np.column_stack(
+        [target[0] + radius * np.cos(azimuth), target[1] + radius * np.sin(azimuth), z]
+    )
+
+
+def make_rig(
+    rig: str,
+    n_cameras: int,
+    radius: float,
+    heights: list[float],
+    width: int,
+    height: int,
+    subject_points: np.ndarray,
+) -> list[Camera]:
+    """Cameras that all look at the subject and frame it in every frame.
+
+    The focal length (shared by all cameras, square pixels, principal point at
+    the image centre) is the largest that keeps every point of ``subject_points``
+    inside every image with a margin of :data:`FRAME_MARGIN`.
+
+    Parameters
+    ----------
+    rig : {'ring', 'humaneva'}
+    n_cameras : int
+    radius : float, metres
+    heights : list of float, metres
+    width, height : int, pixels
+    subject_points : (n, 3) float, metres
+        Points the subject occupies over the sequence (e.g. its posed vertices).
+
+    Returns
+    -------
+    list of Camera
+    """
+    lo, hi = subject_points.min(axis=0), subject_points.max(axis=0)
+    target = (lo + hi) / 2
+    centres = rig_centres(rig, n_cameras, radius, heights, target)
+    up = np.array([0.0, 0.0, 1.0])
+    corners = np.array(
+        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    )
+    poses = [look_at(c, target, up) for c in centres]
+    half = np.array([width, height]) / 2.0 * (1.0 - FRAME_MARGIN)
+    focal = np.inf
+    for R, t in poses:
+        xc = corners @ R.T + t
+        if np.any(xc[:, 2] <= 0.1):
+            raise InputError(
+                "synth: a camera is inside the subject's bounding box; increase radius"
+            )
+        xn = np.abs(xc[:, :2] / xc[:, 2:3])
+        focal = min(focal, float(np.min(half / np.maximum(xn.max(axis=0), 1e-9))))
+    K = np.array([[focal, 0.0, (width - 1) / 2.0], [0.0, focal, (height - 1) / 2.0], [0, 0, 1.0]])
+    return [Camera(f"cam{i:02d}", width, height, K, R, t) for i, (R, t) in enumerate(poses)]
+
+
+def perturb_cameras(
+    cameras: list[Camera], pixels: float, degrees: float, rng: np.random.Generator
+) -> list[Camera]:
+    """Calibration errors: principal point and orientation noise, centres kept.
+
+    Parameters
+    ----------
+    cameras : list of Camera
+    pixels : float
+        Standard deviation of the principal-point error, pixels.
+    degrees : float
+        Standard deviation of each axis of the rotation error, degrees.
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    list of Camera
+    """
+    from scipy.spatial.transform import Rotation
+
+    out = []
+    for cam in cameras:
+        K = cam.K.copy()
+        K[:2, 2] += rng.normal(scale=pixels, size=2)
+        dR = Rotation.from_rotvec(np.deg2rad(rng.normal(scale=degrees, size=3))).as_matrix()
+        R = dR @ cam.R
+        out.append(Camera(cam.name, cam.width, cam.height, K, R, -R @ cam.centre, cam.dist))
+    return out
+
+
+@dataclass(frozen=True)
+class Sequence:
+    """A posed body over time.
+
+    Attributes
+    ----------
+    body : Body
+        The full-resolution body (rest pose).
+    joints : (F, 15, 3) float, metres
+    rotations : (F, 15, 3, 3) float
+        Global joint rotations.
+    motion : str
+        Name of the motion.
+    fps : float
+    """
+
+    body: Body
+    joints: np.ndarray
+    rotations: np.ndarray
+    motion: str
+    fps: float
+
+    def vertices(self, frame: int, body: Body | None = None) -> np.ndarray:
+        """Posed vertices of ``body`` (default: the full-resolution one) at ``frame``."""
+        b = self.body if body is None else body
+        return skin(b.vertices, b.weights, b.joints, self.joints[frame], self.rotations[frame])
+
+
+def make_motion_for(params: dict, rest_joints: np.ndarray):
+    """The motion a synth config asks for, on a given rest skeleton."""
+    from perfcap import motion as motion_lib
+
+    n = int(params["frames"])
+    fps = float(params["fps"])
+    if params["motion"] == "bvh":
+        if not params.get("bvh"):
+            raise InputError("config: synth.bvh: motion 'bvh' needs the path of a BVH file")
+        clip = motion_lib.read_bvh(params["bvh"])
+        start = int(params.get("bvh_start", 0))
+        # Enough source frames for n output frames at the requested rate.
+        stop = start + int(np.ceil((n + 1) * clip.fps / fps))
+        if start >= clip.n_frames:
+            raise InputError(
+                f"{params['bvh']}: synth.bvh_start {start} is past the clip's "
+                f"{clip.n_frames} frames"
+            )
+        motion = motion_lib.retarget_bvh(
+            clip, rest_joints, frames=(start, min(stop, clip.n_frames)), fps=fps
+        )
+        if motion.n_frames < n:
+            raise InputError(
+                f"{params['bvh']}: only {motion.n_frames} frames at {fps:g} fps from frame "
+                f"{start}, {n} requested"
+            )
+        return motion.slice(0, n)
+    return motion_lib.make_motion(params["motion"], rest_joints, n, fps=fps, speed=params["speed"])
+
+
+def make_sequence(params: dict) -> Sequence:
+    """Pose the built-in body with the configured motion.
+
+    Parameters
+    ----------
+    params : dict
+        The effective ``synth`` parameters (see config/README.md).
+
+    Returns
+    -------
+    Sequence
+    """
+    body = load_body(params["build"], "full")
+    motion = make_motion_for(params, body.joints)
+    joints, rotations = forward_kinematics(
+        body.joints, motion.local_rotations, motion.root_translation
+    )
+    return Sequence(body, joints, rotations, params["motion"], float(params["fps"]))
+
+
+def write_synthetic_dataset(out: str | Path, params: dict, name: str = "synthetic") -> dict:
+    """Render a synthetic sequence and write it as a native dataset with ground truth.
+
+    Writes ``dataset.json`` (with how the data was made) last, so a folder
+    without it is incomplete.
+
+    Parameters
+    ----------
+    out : path-like
+        Destination folder (created).
+    params : dict
+        Effective ``synth`` parameters.
+    name : str
+        Dataset name.
+
+    Returns
+    -------
+    dict
+        Timings in seconds: ``pose``, ``render``, ``write`` and ``total``.
+    """
+    from perfcap.render import NoiseConfig, apply_noise, render_silhouette
+
+    start = time.perf_counter()
+    out = Path(out)
+    seq = make_sequence(params)
+    n_frames = len(seq.joints)
+    verts = np.stack([seq.vertices(f) for f in range(n_frames)])
+    t_pose = time.perf_counter() - start
+    cameras = make_rig(
+        params["rig"],
+        int(params["cameras"]),
+        float(params["radius"]),
+        list(params["camera_heights"]),
+        int(params["width"]),
+        int(params["height"]),
+        verts.reshape(-1, 3),
+    )
+    noise_params = dict(params.get("noise") or {})
+    noise = NoiseConfig(seed=int(params["seed"]), **noise_params)
+    calib = params.get("calibration_noise") or {}
+    written = cameras
+    if calib.get("pixels", 0) or calib.get("degrees", 0):
+        rng = np.random.default_rng([int(params["seed"]), 7])
+        written = perturb_cameras(cameras, calib.get("pixels", 0.0), calib.get("degrees", 0.0), rng)
+    write_cameras(out / "cameras.json", written)
+
+    t_render = t_write = 0.0
+    body = seq.body
+    for f in range(n_frames):
+        t0 = time.perf_counter()
+        masks = [render_silhouette(cam, verts[f], body.faces) for cam in cameras]
+        masks = apply_noise(masks, noise, f)
+        t1 = time.perf_counter()
+        for cam, mask in zip(cameras, masks, strict=True):
+            if mask is not None:
+                write_silhouette(out / "silhouettes" / cam.name / f"{frame_name(f)}.png", mask)
+        write_mesh(out / "groundtruth" / "meshes" / f"{frame_name(f)}.ply", verts[f], body.faces)
+        t_render += t1 - t0
+        t_write += time.perf_counter() - t1
+
+    track = load_body(params["build"], "track")
+    model_verts = seq.vertices(0, track)
+    write_model(out / "model", model_verts, track.faces, seq.joints[0], track.weights)
+    write_groundtruth_joints(out, np.arange(n_frames), seq.joints)
+    with atomic_output(out / "groundtruth" / "mesh_parts.npy") as tmp, open(tmp, "wb") as fh:
+        np.save(fh, body.labels.astype(np.int8), allow_pickle=False)
+    made = {
+        "generator": "perfcap.synth",
+        "params": params,
+        "body": {"build": body.build, "vertices": len(body.vertices), "faces": len(body.faces)},
+        "cameras_true": [c.to_dict() for c in cameras],
+    }
+    write_dataset_json(out, name, (0, n_frames - 1), float(params["fps"]), "+z", synthetic=made)
+    total = time.perf_counter() - start
+    timings = {"pose": t_pose, "render": t_render, "write": t_write, "total": total}
+    logger.info(
+        "synth %s: %d frames x %d views at %dx%d in %.1f s (%.3f s per frame)",
+        name,
+        n_frames,
+        len(cameras),
+        params["width"],
+        params["height"],
+        total,
+        total / n_frames,
+    )
+    return timings

@@ -1,0 +1,97 @@
+"""Config validation, defaults and per-dataset parameters."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import pytest
+import yaml
+
+from perfcap.config import (
+    deep_merge,
+    section_defaults,
+    set_dotted,
+    stage_params,
+    validate_config,
+    validate_section,
+)
+from perfcap.errors import InputError
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def config() -> dict:
+    return yaml.safe_load((REPO / "config" / "config.yaml").read_text())
+
+
+def test_shipped_config_is_valid_and_spells_out_the_defaults(config):
+    validate_config(config)
+    # config.yaml lists every default for users to edit; it must not drift from the schema.
+    assert config["synth"] == section_defaults("synth")
+
+
+def test_every_synth_key_is_documented():
+    text = (REPO / "config" / "README.md").read_text()
+    for key, value in section_defaults("synth").items():
+        names = [f"{key}.{sub}" for sub in value] if isinstance(value, dict) else [key]
+        for name in names:
+            assert f"`{name}`" in text, name
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda c: c["datasets"]["demo"]["synth"].update(frames=0), "datasets.demo.synth.frames"),
+        (lambda c: c["datasets"]["demo"]["synth"].update(rig="dome"), "datasets.demo.synth.rig"),
+        (lambda c: c["synth"]["noise"].update(blobs=-2), "synth.noise.blobs"),
+        (lambda c: c.update(datasets={}), "datasets"),
+        (lambda c: c.update(tracking={}), "(top level)"),
+        (lambda c: c["datasets"].update(x={"path": "a", "synth": {}}), "datasets.x: give exactly"),
+        (lambda c: c["datasets"].update(x={"format": "vlasic"}), "datasets.x: give exactly"),
+        (lambda c: c["datasets"].update(y={"path": "a", "format": "hdf5"}), "datasets.y.format"),
+        (lambda c: c["datasets"].update(z={"path": "a", "frames": [4]}), "datasets.z.frames"),
+    ],
+)
+def test_bad_config_names_the_key(config, edit, message):
+    edit(config)
+    with pytest.raises(InputError) as err:
+        validate_config(config)
+    text = str(err.value)
+    assert text.startswith(f"config: {message}"), text
+    assert "\n" not in text
+
+
+def test_parameter_precedence(config):
+    config["synth"]["seed"] = 5
+    config["datasets"]["demo"]["synth"] = {"frames": 3}
+    config["datasets"]["demo"]["overrides"] = {"synth": {"seed": 9, "noise": {"blobs": 2}}}
+    validate_config(config)
+    p = stage_params(config, "demo", "synth")
+    assert p["frames"] == 3 and p["seed"] == 9 and p["noise"]["blobs"] == 2
+    assert p["noise"]["holes"] == 0 and p["width"] == 640
+    with pytest.raises(InputError, match="no dataset named 'nope'"):
+        stage_params(config, "nope", "synth")
+
+
+def test_minimal_config_gets_schema_defaults():
+    config = {"datasets": {"d": {"synth": {}}}}
+    validate_config(config)
+    assert stage_params(config, "d", "synth") == section_defaults("synth")
+
+
+def test_helpers():
+    base = {"a": {"b": 1, "c": 2}, "d": [1]}
+    merged = deep_merge(base, {"a": {"b": 5}, "d": [2]})
+    assert merged == {"a": {"b": 5, "c": 2}, "d": [2]} and base["a"]["b"] == 1
+    p: dict = {}
+    set_dotted(p, "noise.blobs=3")
+    set_dotted(p, "camera_heights=[1, 2]")
+    assert p == {"noise": {"blobs": 3}, "camera_heights": [1, 2]}
+    with pytest.raises(InputError, match="expected KEY=VALUE"):
+        set_dotted(p, "noise.blobs")
+    params = copy.deepcopy(section_defaults("synth"))
+    params["width"] = 3
+    with pytest.raises(InputError, match=r"^synth.width: 3 is less than the minimum of 16$"):
+        validate_section(params, "synth")

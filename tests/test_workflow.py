@@ -1,0 +1,64 @@
+"""The Snakemake workflow as users run it: the CLI on a small config in a scratch folder."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def snakemake(workdir: Path, *args: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(workdir)]
+    cmd += ["--cores", "2", "--configfile", str(workdir / "config.yaml"), *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+
+
+def write_config(workdir: Path, config: dict) -> None:
+    workdir.mkdir(parents=True, exist_ok=True)
+    (workdir / "config.yaml").write_text(yaml.safe_dump(config))
+
+
+TINY = {
+    "datasets": {
+        "tiny": {"synth": {"frames": 3, "cameras": 4, "width": 320, "height": 240}},
+    }
+}
+
+
+def test_tiny_synthetic_run(tmp_path: Path):
+    write_config(tmp_path, TINY)
+    run = snakemake(tmp_path)
+    assert run.returncode == 0, run.stderr[-3000:]
+    summary = (tmp_path / "results" / "tiny" / "check.txt").read_text()
+    assert "frames    0-2 (3 frames" in summary and "cameras   4 at 320x240" in summary
+    assert (tmp_path / "results" / "tiny" / "benchmarks" / "synth.tsv").is_file()
+    assert (tmp_path / "results" / "tiny" / "logs" / "synth.log").read_text().strip()
+    # Nothing to do on a second run.
+    again = snakemake(tmp_path, "-n")
+    assert again.returncode == 0 and "Nothing to be done" in again.stdout + again.stderr
+
+
+def test_bad_config_is_one_clear_line(tmp_path: Path):
+    write_config(tmp_path, {"datasets": {"tiny": {"synth": {"frames": -1}}}})
+    run = snakemake(tmp_path, "-n")
+    assert run.returncode != 0
+    assert "config: datasets.tiny.synth.frames: -1 is less than the minimum of 1" in (
+        run.stdout + run.stderr
+    )
+
+
+def test_bad_dataset_fails_in_check_naming_the_file(tmp_path: Path):
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "dataset.json").write_text('{"name": "x", "format_version": 1, "frames": [0, 1]}')
+    (data / "cameras.json").write_text('{"units": "m", "cameras": []}')
+    write_config(tmp_path, {"datasets": {"rec": {"path": str(data)}}})
+    run = snakemake(tmp_path)
+    assert run.returncode != 0
+    log = (tmp_path / "results" / "rec" / "logs" / "check.log").read_text()
+    assert f"{data / 'cameras.json'}: 'cameras' must be a non-empty list" in log
+    assert "Traceback" not in log

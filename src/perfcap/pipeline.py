@@ -1,0 +1,114 @@
+"""The stages chained in memory, for tests, benchmarks and experiments.
+
+The workflow runs the same functions stage by stage through files; this module runs
+them in one process so a whole sequence can be measured without Snakemake.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from perfcap.dataset import Dataset
+from perfcap.errors import InputError
+
+
+@dataclass
+class FrameOutput:
+    """Everything computed for one frame."""
+
+    frame: int
+    hull_points: int
+    targets: dict[str, np.ndarray]
+    fit: object
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+def track_sequence(
+    dataset: Dataset,
+    frames: list[int] | None = None,
+    model_options: dict | None = None,
+    hull_options: dict | None = None,
+    partition_options: dict | None = None,
+    track_options: dict | None = None,
+) -> Iterator[FrameOutput]:
+    """Run hull, partition and tracking over frames, each frame from the previous fit.
+
+    The first frame of ``frames`` is the reference pose (its fit is the model).
+
+    Parameters
+    ----------
+    dataset : Dataset
+        With a reference model.
+    frames : list of int, optional
+        Consecutive frames to process (default: all).
+    model_options, hull_options, partition_options, track_options : dict, optional
+        Keyword options of :func:`perfcap.model.model_from_dataset`,
+        :func:`perfcap.hull.carve_hull`, :func:`perfcap.partition.partition_frame` and
+        :class:`perfcap.track.TrackOptions`.
+
+    Yields
+    ------
+    FrameOutput
+        One per frame after the first.
+    """
+    from perfcap import track as tr
+    from perfcap.hull import carve_hull
+    from perfcap.model import model_from_dataset
+    from perfcap.partition import partition_frame
+
+    frames = list(dataset.frames if frames is None else frames)
+    if not frames:
+        raise InputError("track_sequence: no frames")
+    model = model_from_dataset(dataset, **(model_options or {}))
+    pm = tr.patch_model(model)
+    opts = tr.TrackOptions(**(track_options or {}))
+    state = tr.rest_state(pm, model.joints)
+    previous = [model.vertices, model.vertices]
+    for frame in frames[1:]:
+        t0 = time.perf_counter()
+        masks = [
+            dataset.silhouette(c.name, frame)
+            if dataset.silhouette_path(c.name, frame).exists()
+            else None
+            for c in dataset.cameras
+        ]
+        hull = carve_hull(dataset.cameras, masks, frame=frame, **(hull_options or {}))
+        t1 = time.perf_counter()
+        if opts.method == "huang2013":
+            motion = np.linalg.norm(previous[1] - previous[0], axis=1)
+            targets = partition_frame(
+                hull.vertices,
+                hull.normals,
+                previous[1],
+                model.labels,
+                mean_edge=model.mean_edge,
+                motion=motion,
+                frame=frame,
+                **(partition_options or {}),
+            )
+            keep = targets["keep"]
+            tg = tr.Targets(
+                targets["points"][keep].astype(np.float64),
+                targets["normals"][keep].astype(np.float64),
+                targets["part"][keep].astype(np.int64),
+                targets["group"][keep] == 1,
+            )
+        else:
+            targets = {"points": hull.vertices, "normals": hull.normals}
+            tg = tr.unrestricted_targets(hull.vertices, hull.normals)
+        t2 = time.perf_counter()
+        fit = tr.track_frame(pm, tg, state, opts)
+        t3 = time.perf_counter()
+        state = fit.state
+        previous = [previous[1], fit.vertices]
+        yield FrameOutput(
+            frame,
+            len(hull.vertices),
+            targets,
+            fit,
+            {"hull": t1 - t0, "partition": t2 - t1, "track": t3 - t2},
+        )

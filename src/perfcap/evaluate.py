@@ -66,6 +66,6 @@ def bone_lengths_by_part(joints: np.ndarray) -> dict[int, np.ndarray]:
     joints = np.asarray(joints)
     out = {}
     for part in PART_JOINTS:
-        child = int(np.flatnonzero(PARENTS == part)[0])
+        child = int(np.flatnonzero(part == PARENTS)[0])
         out[part] = np.linalg.norm(joints[:, child] - joints[:, part], axis=-1)
     return out

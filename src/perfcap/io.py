@@ -172,6 +172,7 @@ def write_mesh(
     vertices: np.ndarray,
     faces: np.ndarray,
     normals: np.ndarray | None = None,
+    comments: list[str] | None = None,
 ) -> None:
     """Write a binary PLY mesh atomically (float32 vertices, optional normals).
 
@@ -183,7 +184,14 @@ def write_mesh(
     faces : (F, 3) int
     normals : (V, 3) float, optional
         Unit vertex normals, stored as ``nx ny nz``.
+    comments : list of str, optional
+        Header ``comment`` lines (ASCII, one line each), read back by
+        :func:`read_mesh_comments`.
     """
+    comments = list(comments or [])
+    for text in comments:
+        if "\n" in text or "\r" in text or not text.isascii():
+            raise ValueError(f"{path}: a PLY comment must be one line of ASCII, got {text!r}")
     vertices = np.asarray(vertices, dtype=np.float32).reshape(-1, 3)
     faces = np.asarray(faces, dtype=np.int32).reshape(-1, 3)
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
@@ -197,10 +205,40 @@ def write_mesh(
     fdata = np.empty(len(faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])
     fdata["n"] = 3
     fdata["v"] = faces
-    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(vertices)}"]
+    header = ["ply", "format binary_little_endian 1.0"]
+    header += [f"comment {text}" for text in comments]
+    header += [f"element vertex {len(vertices)}"]
     header += [f"property float {name}" for name, _ in fields]
     header += [f"element face {len(faces)}", "property list uchar int vertex_indices", "end_header"]
     with atomic_output(path) as tmp, open(tmp, "wb") as fh:
         fh.write(("\n".join(header) + "\n").encode("ascii"))
         fh.write(vdata.tobytes())
         fh.write(fdata.tobytes())
+
+
+def read_mesh_comments(path: str | os.PathLike) -> list[str]:
+    """The ``comment`` lines of a PLY header, in order, without the keyword.
+
+    Parameters
+    ----------
+    path : path-like
+        A PLY file (ASCII or binary).
+
+    Returns
+    -------
+    list of str
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: file not found")
+    header = b""
+    with open(path, "rb") as fh:
+        while b"end_header" not in header:
+            block = fh.read(65536)
+            if not block:
+                raise InputError(f"{path}: not a PLY file (no end_header)")
+            header += block
+    lines = header.split(b"end_header", 1)[0].decode("ascii", errors="replace").splitlines()
+    if not lines or lines[0].strip() != "ply":
+        raise InputError(f"{path}: not a PLY file")
+    return [line[len("comment ") :] for line in lines if line.startswith("comment ")]

@@ -9,6 +9,10 @@ configfile: "config/config.yaml"
 include: "workflow/rules/common.smk"
 include: "workflow/rules/synth.smk"
 include: "workflow/rules/dataset.smk"
+include: "workflow/rules/model.smk"
+include: "workflow/rules/hull.smk"
+include: "workflow/rules/partition.smk"
+include: "workflow/rules/track.smk"
 
 
 rule all:

@@ -28,7 +28,10 @@ from perfcap.synth import write_synthetic_dataset
 
 
 def make_dataset(root: Path, motion: str, args) -> Path:
-    out = root / f"{motion}_{args.views}v_{args.width}{'_noisy' if args.noise else ''}"
+    out = root / (
+        f"{motion}_{args.views}v_{args.width}x{args.height}_{args.frames}f"
+        f"{'_noisy' if args.noise else ''}"
+    )
     if (out / "dataset.json").exists():
         return out
     p = section_defaults("synth")

@@ -49,3 +49,50 @@ synth:
     occluder_fraction: 0.0
     occluder_views: []
     dropped_views: []
+
+# Reference model preparation (patches, bone binding).
+model:
+  n_patches: 200
+  respect_parts: true
+  lloyd_iterations: 5
+  seed: 0
+
+# Visual hull carving.
+hull:
+  voxel_size: 0.01
+  tolerance: 0
+  min_views: 2
+  outside_policy: no_vote
+  box: null
+
+# Body-part partition of the hull points.
+partition:
+  classifier: knn
+  bone: 0.9
+  joint: 0.5
+  keep_fraction: 0.3
+  distance_factor: 1.5
+  neighbours: 10
+  forest_trees: 50
+  seed: 0
+
+# Tracking.
+track:
+  method: huang2013
+  lambda_d: 10.0
+  lambda_r: 1.0
+  lambda_b: 1.0
+  max_iterations: 30
+  convergence: 0.07
+  sigma_init: 4.0
+  sigma_min: 0.5
+  outlier_weight: 0.01
+  normal_gate: 0.5
+  min_weight: 0.0001
+  neighbours: 32
+  damping: 0.001
+  bone_jump: 0.2
+  retry: true
+  stiffness_start: 1.0
+  stiffness_decay: 0.5
+  sigma_decay: 0.0

@@ -29,12 +29,15 @@ def config() -> dict:
 def test_shipped_config_is_valid_and_spells_out_the_defaults(config):
     validate_config(config)
     # config.yaml lists every default for users to edit; it must not drift from the schema.
-    assert config["synth"] == section_defaults("synth")
+    for section in ("synth", "model", "hull", "partition", "track"):
+        assert config[section] == section_defaults(section), section
 
 
-def test_every_synth_key_is_documented():
+@pytest.mark.parametrize("section", ["synth", "model", "hull", "partition", "track"])
+def test_every_key_is_documented(section):
     text = (REPO / "config" / "README.md").read_text()
-    for key, value in section_defaults("synth").items():
+    assert f"## `{section}`" in text
+    for key, value in section_defaults(section).items():
         names = [f"{key}.{sub}" for sub in value] if isinstance(value, dict) else [key]
         for name in names:
             assert f"`{name}`" in text, name
@@ -95,3 +98,15 @@ def test_helpers():
     params["width"] = 3
     with pytest.raises(InputError, match=r"^synth.width: 3 is less than the minimum of 16$"):
         validate_section(params, "synth")
+
+
+def test_library_defaults_match_the_schema():
+    """The library's own defaults are the workflow's, so `perfcap` and Snakemake agree."""
+    import dataclasses
+
+    from perfcap import partition, track
+
+    part = section_defaults("partition")
+    assert {k: part[k] for k in partition.DEFAULTS} == partition.DEFAULTS
+    fields = {f.name: f.default for f in dataclasses.fields(track.TrackOptions)}
+    assert section_defaults("track") == fields

@@ -37,6 +37,13 @@ def test_tiny_synthetic_run(tmp_path: Path):
     assert "frames    0-2 (3 frames" in summary and "cameras   4 at 320x240" in summary
     assert (tmp_path / "results" / "tiny" / "benchmarks" / "synth.tsv").is_file()
     assert (tmp_path / "results" / "tiny" / "logs" / "synth.log").read_text().strip()
+    from perfcap.fit import load_fit
+
+    statuses = [load_fit(tmp_path / f"results/tiny/fit/{f:06d}.npz")["status"] for f in range(3)]
+    assert statuses[0] == "reference" and all(s in ("ok", "retried") for s in statuses[1:])
+    for f in (1, 2):
+        assert (tmp_path / f"results/tiny/benchmarks/track/{f:06d}.tsv").is_file()
+        assert "track frame" in (tmp_path / f"results/tiny/logs/track/{f:06d}.log").read_text()
     # Nothing to do on a second run.
     again = snakemake(tmp_path, "-n")
     assert again.returncode == 0 and "Nothing to be done" in again.stdout + again.stderr

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from perfcap.errors import InputError
 
@@ -89,23 +90,136 @@ SYNTH_FLAGS = (
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
-    from perfcap.config import deep_merge, section_defaults, set_dotted, validate_section
     from perfcap.logs import configure
     from perfcap.synth import write_synthetic_dataset
 
-    params = section_defaults("synth")
-    for key, _ in SYNTH_FLAGS:
-        value = getattr(args, key)
-        if value is not None:
-            params[key] = value
-    for assignment in args.set or []:
-        update: dict = {}
-        set_dotted(update, assignment)
-        params = deep_merge(params, update)
-    validate_section(params, "synth")
+    flags = [f"{key}={getattr(args, key)}" for key, _ in SYNTH_FLAGS if getattr(args, key)]
+    params = _stage_params("synth", flags + (args.set or []))
     configure()
     write_synthetic_dataset(args.out, params, name=args.name)
     return 0
+
+
+def _stage_params(section: str, assignments: list[str] | None) -> dict:
+    """Schema defaults of a section with ``--set key=value`` changes, validated."""
+    from perfcap.config import deep_merge, section_defaults, set_dotted, validate_section
+
+    params = section_defaults(section)
+    for assignment in assignments or []:
+        update: dict = {}
+        set_dotted(update, assignment)
+        params = deep_merge(params, update)
+    validate_section(params, section)
+    return params
+
+
+def _spec(args: argparse.Namespace) -> dict:
+    return {"path": args.dataset, "format": args.format, "frames": args.frames}
+
+
+def _results(args: argparse.Namespace) -> Path:
+    """The results folder of by-hand runs: ``--results`` or ``results/<dataset folder>``."""
+    return Path(args.results) if args.results else Path("results") / Path(args.dataset).name
+
+
+def _frame_file(folder: Path, frame: int, suffix: str) -> Path:
+    from perfcap.dataset import frame_name
+
+    return folder / f"{frame_name(frame)}{suffix}"
+
+
+def _previous_frames(args: argparse.Namespace) -> list[int]:
+    """Frames before ``args.frame`` in the dataset, nearest first."""
+    from perfcap.dataset import list_frames
+
+    frames = list_frames(args.dataset, args.format)
+    if args.frame not in frames:
+        raise InputError(f"{args.dataset}: frame {args.frame} is not in the dataset")
+    return frames[: frames.index(args.frame)][::-1]
+
+
+def cmd_model(args: argparse.Namespace) -> int:
+    from perfcap.logs import configure
+    from perfcap.stages import run_model
+
+    configure()
+    out = Path(args.out) if args.out else _results(args) / "model.npz"
+    run_model(_spec(args), _stage_params("model", args.set), out)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_hull(args: argparse.Namespace) -> int:
+    from perfcap.logs import configure
+    from perfcap.stages import run_hull
+
+    configure()
+    out = Path(args.out) if args.out else _frame_file(_results(args) / "hull", args.frame, ".ply")
+    run_hull(_spec(args), args.frame, _stage_params("hull", args.set), out)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_partition(args: argparse.Namespace) -> int:
+    from perfcap.logs import configure
+    from perfcap.stages import run_partition
+
+    configure()
+    res = _results(args)
+    before = _previous_frames(args)
+    if not before:
+        raise InputError(f"frame {args.frame} is the first frame: its fit is the model")
+    fits = [_frame_file(res / "fit", f, ".npz") for f in before[:2]]
+    out = Path(args.out) if args.out else _frame_file(res / "targets", args.frame, ".npz")
+    run_partition(
+        _frame_file(res / "hull", args.frame, ".ply"),
+        res / "model.npz",
+        fits[0],
+        fits[1] if len(fits) > 1 else None,
+        args.frame,
+        _stage_params("partition", args.set),
+        out,
+    )
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_track(args: argparse.Namespace) -> int:
+    from perfcap.logs import configure
+    from perfcap.stages import run_track
+
+    configure()
+    res = _results(args)
+    before = _previous_frames(args)
+    params = _stage_params("track", args.set)
+    out = _frame_file(res / "fit", args.frame, ".npz")
+    status = run_track(
+        res / "model.npz",
+        args.frame,
+        params,
+        out,
+        out.with_suffix(".ply"),
+        previous=_frame_file(res / "fit", before[0], ".npz") if before else None,
+        targets=_frame_file(res / "targets", args.frame, ".npz"),
+        hull=_frame_file(res / "hull", args.frame, ".ply"),
+    )
+    print(f"wrote {out} ({status})")
+    return 0
+
+
+def _add_stage_args(parser: argparse.ArgumentParser, section: str, frame: bool) -> None:
+    _add_dataset_args(parser)
+    if frame:
+        parser.add_argument("--frame", type=int, required=True, help="frame number")
+    parser.add_argument(
+        "--results", help="results folder of the dataset (default: results/<dataset folder>)"
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help=f"a {section} parameter (see config/README.md); repeatable",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -141,6 +255,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="any synth key, dotted for nested ones (e.g. noise.blobs=3); repeatable",
     )
     p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser("model", help="prepare the reference model for tracking")
+    _add_stage_args(p, "model", frame=False)
+    p.add_argument("--out", help="model file (default: <results>/model.npz)")
+    p.set_defaults(func=cmd_model)
+
+    p = sub.add_parser("hull", help="carve one frame's visual hull")
+    _add_stage_args(p, "hull", frame=True)
+    p.add_argument("--out", help="hull PLY (default: <results>/hull/<frame>.ply)")
+    p.set_defaults(func=cmd_hull)
+
+    p = sub.add_parser("partition", help="sort one frame's hull points into body parts")
+    _add_stage_args(p, "partition", frame=True)
+    p.add_argument("--out", help="targets file (default: <results>/targets/<frame>.npz)")
+    p.set_defaults(func=cmd_partition)
+
+    p = sub.add_parser("track", help="fit one frame from the previous frame's fit")
+    _add_stage_args(p, "track", frame=True)
+    p.set_defaults(func=cmd_track)
     return parser
 
 

@@ -96,21 +96,88 @@ def synth_params(wildcards):
     return stage_params(config, wildcards.ds, "synth", CONFIG_SCHEMA)
 
 
-def previous_frame(wildcards):
-    """The frame before ``wildcards.frame`` in the dataset, or None for the first frame."""
-    frames = dataset_frames(wildcards.ds)
-    index = frames.index(int(wildcards.frame))
-    return None if index == 0 else frames[index - 1]
+def model_params(wildcards):
+    """Effective model-preparation parameters of a dataset."""
+    return stage_params(config, wildcards.ds, "model", CONFIG_SCHEMA)
+
+
+def hull_params(wildcards):
+    """Effective hull parameters of a dataset."""
+    return stage_params(config, wildcards.ds, "hull", CONFIG_SCHEMA)
+
+
+def partition_params(wildcards):
+    """Effective partition parameters of a dataset."""
+    return stage_params(config, wildcards.ds, "partition", CONFIG_SCHEMA)
+
+
+def track_params(wildcards):
+    """Effective tracking parameters of a dataset."""
+    return stage_params(config, wildcards.ds, "track", CONFIG_SCHEMA)
+
+
+def frame_before(ds, frame, steps=1):
+    """The frame ``steps`` before ``frame`` in the dataset, or None before the first."""
+    frames = dataset_frames(ds)
+    index = frames.index(int(frame)) - steps
+    return frames[index] if index >= 0 else None
+
+
+def fit_path(ds, frame):
+    """The fit NPZ of a frame."""
+    return f"results/{ds}/fit/{frame_name(frame)}.npz"
 
 
 def previous_fit(wildcards):
-    """The fit that frame f starts from: fit f-1, or the reference model at the first frame."""
-    prev = previous_frame(wildcards)
+    """The fit that frame f starts from (f-1), or None for the first frame."""
+    prev = frame_before(wildcards.ds, wildcards.frame)
+    return None if prev is None else fit_path(wildcards.ds, prev)
+
+
+def partition_inputs(wildcards):
+    """Hull f, the model, fit f-1 (training data) and fit f-2 (motion allowance)."""
+    ds, frame = wildcards.ds, wildcards.frame
+    prev = frame_before(ds, frame)
     if prev is None:
-        return f"results/{wildcards.ds}/model.npz"
-    return f"results/{wildcards.ds}/fit/{frame_name(prev)}.npz"
+        raise WorkflowError(
+            f"dataset {ds}: frame {frame} is the first frame, whose fit is the model; "
+            "it has no partition"
+        )
+    inputs = {
+        "hull": f"results/{ds}/hull/{frame}.ply",
+        "model": f"results/{ds}/model.npz",
+        "previous": fit_path(ds, prev),
+    }
+    before = frame_before(ds, frame, 2)
+    if before is not None:
+        inputs["before_previous"] = fit_path(ds, before)
+    return inputs
+
+
+def track_inputs(wildcards):
+    """The model, and after the first frame: fit f-1 and targets f (or hull f)."""
+    ds, frame = wildcards.ds, wildcards.frame
+    inputs = {"model": f"results/{ds}/model.npz"}
+    prev = previous_fit(wildcards)
+    if prev is None:
+        return inputs
+    inputs["previous"] = prev
+    if track_params(wildcards)["method"] == "huang2013":
+        inputs["targets"] = f"results/{ds}/targets/{frame}.npz"
+    else:
+        inputs["hull"] = f"results/{ds}/hull/{frame}.ply"
+    return inputs
+
+
+def fits(ds):
+    """Every fit of a dataset."""
+    return [fit_path(ds, f) for f in dataset_frames(ds)]
 
 
 def all_targets():
     """Everything `snakemake` builds by default."""
-    return [f"results/{ds}/check.txt" for ds in DATASETS]
+    targets = []
+    for ds in DATASETS:
+        targets.append(f"results/{ds}/check.txt")
+        targets.extend(fits(ds))
+    return targets

@@ -22,6 +22,63 @@ $defs:
       occluder_fraction: {type: number, minimum: 0, maximum: 1}
       occluder_views: {type: array, items: {type: integer, minimum: 0}}
       dropped_views: {type: array, items: {type: integer, minimum: 0}}
+  model:
+    type: object
+    additionalProperties: false
+    properties:
+      n_patches: {type: integer, minimum: 1}
+      respect_parts: {type: boolean}
+      lloyd_iterations: {type: integer, minimum: 0}
+      seed: {type: integer, minimum: 0}
+  hull:
+    type: object
+    additionalProperties: false
+    properties:
+      voxel_size: {type: number, exclusiveMinimum: 0}
+      tolerance: {type: integer, minimum: 0}
+      min_views: {type: integer, minimum: 1}
+      outside_policy: {type: string, enum: [no_vote, carve]}
+      box:
+        oneOf:
+          - type: "null"
+          - type: array
+            minItems: 2
+            maxItems: 2
+            items: {type: array, minItems: 3, maxItems: 3, items: {type: number}}
+  partition:
+    type: object
+    additionalProperties: false
+    properties:
+      classifier: {type: string, enum: [knn, svm_linear_platt, random_forest]}
+      bone: {type: number, minimum: 0, maximum: 1}
+      joint: {type: number, minimum: 0, maximum: 1}
+      keep_fraction: {type: number, exclusiveMinimum: 0, maximum: 1}
+      distance_factor: {type: [number, "null"], minimum: 0}
+      neighbours: {type: integer, minimum: 1}
+      forest_trees: {type: integer, minimum: 1}
+      seed: {type: integer, minimum: 0}
+  track:
+    type: object
+    additionalProperties: false
+    properties:
+      method: {type: string, enum: [huang2013, cagniart2010, articulated_icp]}
+      lambda_d: {type: number, minimum: 0}
+      lambda_r: {type: number, minimum: 0}
+      lambda_b: {type: number, minimum: 0}
+      max_iterations: {type: integer, minimum: 1}
+      convergence: {type: number, exclusiveMinimum: 0}
+      sigma_init: {type: number, exclusiveMinimum: 0}
+      sigma_min: {type: number, exclusiveMinimum: 0}
+      outlier_weight: {type: number, minimum: 0}
+      normal_gate: {type: number, minimum: -1, maximum: 1}
+      min_weight: {type: number, minimum: 0}
+      neighbours: {type: integer, minimum: 1}
+      damping: {type: number, minimum: 0}
+      bone_jump: {type: number, exclusiveMinimum: 0}
+      retry: {type: boolean}
+      stiffness_start: {type: number, minimum: 1}
+      stiffness_decay: {type: number, exclusiveMinimum: 0, maximum: 1}
+      sigma_decay: {type: number, minimum: 0, maximum: 1}
   synth:
     type: object
     additionalProperties: false
@@ -69,6 +126,10 @@ properties:
           additionalProperties: false
           properties:
             synth: {$ref: "#/$defs/synth"}
+            model: {$ref: "#/$defs/model"}
+            hull: {$ref: "#/$defs/hull"}
+            partition: {$ref: "#/$defs/partition"}
+            track: {$ref: "#/$defs/track"}
       oneOf:
         - required: [path]
           not: {required: [synth]}
@@ -102,3 +163,45 @@ properties:
         occluder_fraction: 0.0
         occluder_views: []
         dropped_views: []
+  model:
+    $ref: "#/$defs/model"
+    description: reference model preparation (patches, bone binding)
+    default: {n_patches: 200, respect_parts: true, lloyd_iterations: 5, seed: 0}
+  hull:
+    $ref: "#/$defs/hull"
+    description: visual hull carving
+    default: {voxel_size: 0.01, tolerance: 0, min_views: 2, outside_policy: no_vote, box: null}
+  partition:
+    $ref: "#/$defs/partition"
+    description: body-part partition of the hull points
+    default:
+      classifier: knn
+      bone: 0.9
+      joint: 0.5
+      keep_fraction: 0.3
+      distance_factor: 1.5
+      neighbours: 10
+      forest_trees: 50
+      seed: 0
+  track:
+    $ref: "#/$defs/track"
+    description: tracking
+    default:
+      method: huang2013
+      lambda_d: 10.0
+      lambda_r: 1.0
+      lambda_b: 1.0
+      max_iterations: 30
+      convergence: 0.07
+      sigma_init: 4.0
+      sigma_min: 0.5
+      outlier_weight: 0.01
+      normal_gate: 0.5
+      min_weight: 0.0001
+      neighbours: 32
+      damping: 0.001
+      bone_jump: 0.2
+      retry: true
+      stiffness_start: 1.0
+      stiffness_decay: 0.5
+      sigma_decay: 0.0

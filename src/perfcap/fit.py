@@ -1,0 +1,104 @@
+"""Fit files: ``fit/<frame>.npz`` (pose, patch transforms, diagnostics) and ``.ply``.
+
+NPZ keys (float32 on disk, no pickle):
+
+``vertices (V, 3)``
+    The fitted surface, model topology (also in the PLY).
+``joints (15, 3)``
+    Joint positions, canonical order.
+``patch_R (Np, 3, 3)``, ``patch_t (Np, 3)``
+    Patch transforms: ``x_k(v) = R_k (v0 - c_k) + c_k + t_k``.
+``energy_data``, ``energy_rigidity``, ``energy_bone``, ``energy_total``, ``sigma``
+    Per EM iteration.
+``iterations``, ``seconds``, ``frame``
+    Scalars.
+``status``, ``method``
+    Strings: ``reference`` (the first frame: the model itself), ``ok``, ``retried``,
+    ``no-targets`` or ``diverged``; the tracking method.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from perfcap.errors import InputError
+from perfcap.io import load_npz, save_npz, write_mesh
+
+FIT_KEYS = ("vertices", "joints", "patch_R", "patch_t", "status", "method", "frame")
+ENERGY_KEYS = ("data", "rigidity", "bone", "total", "sigma")
+
+
+def save_fit(
+    npz_path: str | os.PathLike,
+    ply_path: str | os.PathLike | None,
+    *,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    joints: np.ndarray,
+    patch_R: np.ndarray,
+    patch_t: np.ndarray,
+    energy: dict[str, np.ndarray],
+    iterations: int,
+    seconds: float,
+    status: str,
+    method: str,
+    frame: int,
+) -> None:
+    """Write one frame's fit (the PLY first, so a complete NPZ implies a complete PLY)."""
+    if ply_path is not None:
+        write_mesh(ply_path, vertices, faces)
+    arrays = {
+        "vertices": np.asarray(vertices, np.float32),
+        "joints": np.asarray(joints, np.float32),
+        "patch_R": np.asarray(patch_R, np.float32),
+        "patch_t": np.asarray(patch_t, np.float32),
+        "iterations": np.int64(iterations),
+        "seconds": np.float64(seconds),
+        "status": np.str_(status),
+        "method": np.str_(method),
+        "frame": np.int64(frame),
+    }
+    for key in ENERGY_KEYS:
+        name = key if key == "sigma" else f"energy_{key}"
+        arrays[name] = np.asarray(energy.get(key, []), np.float64)
+    save_npz(npz_path, arrays)
+
+
+def load_fit(path: str | os.PathLike, n_vertices: int | None = None) -> dict[str, np.ndarray]:
+    """Read a fit NPZ, checking its keys and shapes.
+
+    Parameters
+    ----------
+    path : path-like
+    n_vertices : int, optional
+        Expected vertex count (the model's).
+
+    Returns
+    -------
+    dict of str to ndarray (float64 for geometry)
+    """
+    path = Path(path)
+    data = load_npz(path, required=FIT_KEYS)
+    out = dict(data)
+    for key in ("vertices", "joints", "patch_R", "patch_t"):
+        out[key] = data[key].astype(np.float64)
+    if out["joints"].shape != (15, 3):
+        raise InputError(f"{path}: joints must have shape (15, 3), got {out['joints'].shape}")
+    if n_vertices is not None and out["vertices"].shape != (n_vertices, 3):
+        raise InputError(
+            f"{path}: vertices must have shape ({n_vertices}, 3) like the model, "
+            f"got {out['vertices'].shape}"
+        )
+    Np = len(out["patch_t"])
+    if out["patch_R"].shape != (Np, 3, 3) or out["patch_t"].shape != (Np, 3):
+        raise InputError(f"{path}: patch_R and patch_t must have shapes (Np, 3, 3) and (Np, 3)")
+    for key in ("vertices", "joints", "patch_R", "patch_t"):
+        if not np.all(np.isfinite(out[key])):
+            raise InputError(f"{path}: {key} has non-finite values")
+    out["status"] = str(data["status"])
+    out["method"] = str(data["method"])
+    out["frame"] = int(data["frame"])
+    return out

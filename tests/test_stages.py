@@ -1,0 +1,82 @@
+"""Stages run by hand with `perfcap <stage>`: the same chain as the workflow, and its errors."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from perfcap.cli import main
+from perfcap.fit import load_fit
+from perfcap.hull import read_hull
+from perfcap.model import load_model
+from perfcap.partition import load_targets
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory) -> Path:
+    """A 3-frame 4-view dataset processed by hand up to the fit of frame 1."""
+    root = tmp_path_factory.mktemp("byhand")
+    cwd = os.getcwd()
+    os.chdir(root)
+    try:
+        args = ["synth", "--out", "ds", "--frames", "3", "--cameras", "6", "--width", "320"]
+        assert main([*args, "--height", "240"]) == 0
+        assert main(["model", "ds", "--set", "n_patches=120"]) == 0
+        assert main(["hull", "ds", "--frame", "1", "--set", "voxel_size=0.015"]) == 0
+        assert main(["track", "ds", "--frame", "0"]) == 0
+        assert main(["partition", "ds", "--frame", "1"]) == 0
+        assert main(["track", "ds", "--frame", "1"]) == 0
+    finally:
+        os.chdir(cwd)
+    return root / "results" / "ds"
+
+
+def test_chain_outputs(chain: Path):
+    model = load_model(chain / "model.npz")
+    assert model.n_patches == 120
+    hull = read_hull(chain / "hull" / "000001.ply")
+    assert len(hull.vertices) > 1000 and not hull.empty
+    targets = load_targets(chain / "targets" / "000001.npz")
+    assert len(targets["points"]) == len(hull.vertices)
+    first = load_fit(chain / "fit" / "000000.npz", model.n_vertices)
+    assert first["status"] == "reference"
+    np.testing.assert_allclose(first["vertices"], model.vertices, atol=1e-6)
+    fit = load_fit(chain / "fit" / "000001.npz", model.n_vertices)
+    assert fit["status"] in ("ok", "retried") and fit["iterations"] >= 1
+    assert fit["patch_R"].shape == (120, 3, 3)
+    # The body moved a little between frames 0 and 1; the fit followed without exploding.
+    shift = np.linalg.norm(fit["vertices"] - first["vertices"], axis=1)
+    assert 0 < np.median(shift) < 0.1
+
+
+def test_missing_previous_fit_is_one_line(chain: Path, capsys):
+    cwd = os.getcwd()
+    os.chdir(chain.parents[1])
+    try:
+        assert main(["partition", "ds", "--frame", "2"]) == 2
+    finally:
+        os.chdir(cwd)
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("perfcap: error: ") and err.endswith("hull/000002.ply: file not found")
+
+
+def test_bad_parameter_is_named(capsys):
+    assert main(["hull", "nowhere", "--frame", "1", "--set", "voxel_size=-1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "perfcap: error: hull.voxel_size: -1 is less than or equal to the minimum of 0"
+
+
+def test_corrupt_fit_is_named(chain: Path, tmp_path: Path):
+    from perfcap.errors import InputError
+
+    bad = tmp_path / "fit.npz"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(InputError, match=rf"^{bad}: not a readable NPZ file"):
+        load_fit(bad)
+    good = load_fit(chain / "fit" / "000001.npz")
+    np.savez(bad, **{k: v for k, v in good.items() if k != "joints"})
+    with pytest.raises(InputError, match=rf"^{bad}: missing array\(s\) joints$"):
+        load_fit(bad)

@@ -1,0 +1,19 @@
+# Visual hull per frame (independent frames: these run in parallel).
+
+
+rule hull:
+    input:
+        dataset_input,
+    output:
+        "results/{ds}/hull/{frame}.ply",
+    params:
+        dataset=dataset_spec,
+        hull=hull_params,
+    log:
+        "results/{ds}/logs/hull/{frame}.log",
+    benchmark:
+        "results/{ds}/benchmarks/hull/{frame}.tsv"
+    conda:
+        "../envs/perfcap.yaml"
+    script:
+        "../../scripts/hull.py"

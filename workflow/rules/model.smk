@@ -1,0 +1,19 @@
+# The reference model prepared for tracking: patches, blend weights, bone binding.
+
+
+rule model:
+    input:
+        dataset_input,
+    output:
+        "results/{ds}/model.npz",
+    params:
+        dataset=dataset_spec,
+        model=model_params,
+    log:
+        "results/{ds}/logs/model.log",
+    benchmark:
+        "results/{ds}/benchmarks/model.tsv"
+    conda:
+        "../envs/perfcap.yaml"
+    script:
+        "../../scripts/model.py"

@@ -1,0 +1,19 @@
+# Tracking: frame f starts from the fit of frame f-1 (the first frame is the model).
+
+
+rule track:
+    input:
+        unpack(track_inputs),
+    output:
+        npz="results/{ds}/fit/{frame}.npz",
+        ply="results/{ds}/fit/{frame}.ply",
+    params:
+        track=track_params,
+    log:
+        "results/{ds}/logs/track/{frame}.log",
+    benchmark:
+        "results/{ds}/benchmarks/track/{frame}.tsv"
+    conda:
+        "../envs/perfcap.yaml"
+    script:
+        "../../scripts/track.py"

@@ -80,3 +80,29 @@ def test_corrupt_fit_is_named(chain: Path, tmp_path: Path):
     np.savez(bad, **{k: v for k, v in good.items() if k != "joints"})
     with pytest.raises(InputError, match=rf"^{bad}: missing array\(s\) joints$"):
         load_fit(bad)
+
+
+def test_empty_hull_flows_through(chain: Path, tmp_path: Path):
+    """A frame whose hull is empty gives empty targets and keeps the previous fit."""
+    from perfcap.dataset import open_dataset
+    from perfcap.hull import carve_hull, write_hull
+    from perfcap.stages import run_partition, run_track
+
+    ds = open_dataset(chain.parents[1] / "ds")
+    masks = [np.zeros((c.height, c.width), bool) for c in ds.cameras]
+    empty = carve_hull(ds.cameras, masks)
+    assert empty.empty and len(empty.vertices) == 0
+    hull = tmp_path / "hull.ply"
+    write_hull(hull, empty)
+    targets = tmp_path / "targets.npz"
+    previous = chain / "fit" / "000001.npz"
+    run_partition(hull, chain / "model.npz", previous, None, 2, {}, targets)
+    assert len(load_targets(targets)["points"]) == 0
+    out = tmp_path / "fit.npz"
+    status = run_track(
+        chain / "model.npz", 2, {}, out, tmp_path / "fit.ply", previous=previous, targets=targets
+    )
+    assert status == "no-targets"
+    before, after = load_fit(previous), load_fit(out)
+    np.testing.assert_allclose(after["vertices"], before["vertices"], atol=1e-6)
+    np.testing.assert_allclose(after["joints"], before["joints"], atol=1e-6)

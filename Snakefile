@@ -13,6 +13,7 @@ include: "workflow/rules/model.smk"
 include: "workflow/rules/hull.smk"
 include: "workflow/rules/partition.smk"
 include: "workflow/rules/track.smk"
+include: "workflow/rules/evaluate.smk"
 
 
 rule all:

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -44,6 +46,13 @@ def test_tiny_synthetic_run(tmp_path: Path):
     for f in (1, 2):
         assert (tmp_path / f"results/tiny/benchmarks/track/{f:06d}.tsv").is_file()
         assert "track frame" in (tmp_path / f"results/tiny/logs/track/{f:06d}.log").read_text()
+    summary = json.loads((tmp_path / "results/tiny/eval/summary.json").read_text())
+    assert summary["frames"] == 3 and summary["status"]["reference"] == 1
+    for key in ("overlap_pct", "joint_mm", "surface_mm", "bone_torso_cm"):
+        assert np.isfinite(summary["metrics"][key]["mean"]), key
+    assert set(summary["seconds"]) >= {"synth", "model", "hull", "partition", "track"}
+    metrics = (tmp_path / "results/tiny/eval/metrics.csv").read_text().splitlines()
+    assert len(metrics) == 4 and metrics[0].startswith("frame,status,")
     # Nothing to do on a second run.
     again = snakemake(tmp_path, "-n")
     assert again.returncode == 0 and "Nothing to be done" in again.stdout + again.stderr

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -244,3 +245,143 @@ def run_track(
         result.seconds,
     )
     return result.status
+
+
+def evaluate_frame(
+    dataset: Dataset, frame: int, fit: dict, faces: np.ndarray
+) -> dict[str, float | int | str]:
+    """Metrics of one fitted frame (DESIGN.md section 7).
+
+    Parameters
+    ----------
+    dataset : Dataset
+    frame : int
+    fit : dict
+        From :func:`perfcap.fit.load_fit`.
+    faces : (F, 3) int
+        Model topology.
+
+    Returns
+    -------
+    dict
+        ``frame``, ``status``, ``iterations``, ``track_seconds``, ``overlap_pct`` (mean
+        over the views with a silhouette) and ``overlap_<camera>``, and when ground truth
+        exists ``joint_mm``, ``surface_mm``, ``surface_p95_mm``; bone lengths
+        ``bone_<part>_cm``.
+    """
+    from perfcap.evaluate import bone_lengths_by_part, joint_error, surface_error
+    from perfcap.io import read_mesh
+    from perfcap.render import overlap_error, render_silhouette
+    from perfcap.skeleton import PART_NAMES
+
+    row: dict[str, float | int | str] = {
+        "frame": int(frame),
+        "status": fit["status"],
+        "iterations": int(fit["iterations"]),
+        "track_seconds": float(fit["seconds"]),
+    }
+    errors = []
+    for cam, mask in zip(dataset.cameras, frame_masks(dataset, frame), strict=True):
+        if mask is None:
+            continue
+        rendered = render_silhouette(cam, fit["vertices"], faces)
+        row[f"overlap_{cam.name}"] = overlap_error(rendered, mask)
+        errors.append(row[f"overlap_{cam.name}"])
+    row["overlap_pct"] = float(np.nanmean(errors)) if errors else float("nan")
+    truth = dataset.groundtruth_joints()
+    if truth is not None and frame in set(truth[0].tolist()):
+        index = int(np.flatnonzero(truth[0] == frame)[0])
+        row["joint_mm"] = 1000 * joint_error(fit["joints"], truth[1][index])
+    mesh_path = dataset.groundtruth_mesh_path(frame)
+    if mesh_path is not None:
+        tv, tf, _ = read_mesh(mesh_path)
+        mean, p95 = surface_error(fit["vertices"], tv, tf)
+        row["surface_mm"], row["surface_p95_mm"] = 1000 * mean, 1000 * p95
+    for part, length in bone_lengths_by_part(fit["joints"][None]).items():
+        row[f"bone_{PART_NAMES[part]}_cm"] = 100 * float(length[0])
+    return row
+
+
+def run_evaluate_frame(spec: dict, frame: int, fit: PathLike, model: PathLike, out: PathLike):
+    """Stage ``evaluate_frame``: one frame's metrics as a JSON object."""
+    from perfcap.fit import load_fit
+    from perfcap.io import write_json
+    from perfcap.model import load_model
+
+    tm = load_model(model)
+    row = evaluate_frame(open_spec(spec), frame, load_fit(fit, tm.n_vertices), tm.faces)
+    write_json(out, row)
+    logger.info("evaluate frame %d: overlap %.2f%%", frame, row["overlap_pct"])
+
+
+def stage_seconds(benchmark_files: list[PathLike]) -> dict[str, dict[str, float]]:
+    """Seconds per job of each stage from Snakemake ``benchmark:`` TSV files.
+
+    The stage is the folder under ``benchmarks/`` (``hull/000001.tsv`` -> ``hull``) or
+    the file stem for once-per-dataset stages (``model.tsv`` -> ``model``).
+
+    Returns
+    -------
+    dict of str to dict
+        Per stage: ``jobs``, ``mean_s``, ``median_s``, ``max_s``, ``total_s``,
+        ``max_rss_mb``.
+    """
+    import pandas as pd
+
+    by_stage: dict[str, list[tuple[float, float]]] = {}
+    for path in map(Path, benchmark_files):
+        stage = path.parent.name if path.parent.name != "benchmarks" else path.stem
+        table = pd.read_csv(path, sep="\t")
+        rss = float(table["max_rss"].iloc[0]) if "max_rss" in table else float("nan")
+        by_stage.setdefault(stage, []).append((float(table["s"].iloc[0]), rss))
+    out = {}
+    for stage, values in sorted(by_stage.items()):
+        s = np.array([v[0] for v in values])
+        out[stage] = {
+            "jobs": len(s),
+            "mean_s": float(s.mean()),
+            "median_s": float(np.median(s)),
+            "max_s": float(s.max()),
+            "total_s": float(s.sum()),
+            "max_rss_mb": float(np.nanmax([v[1] for v in values])),
+        }
+    return out
+
+
+def run_summary(
+    frame_files: list[PathLike],
+    benchmark_files: list[PathLike],
+    metrics_csv: PathLike,
+    summary_json: PathLike,
+) -> dict:
+    """Stage ``evaluate``: the per-frame table and the sequence summary.
+
+    ``summary.json`` holds, for every numeric metric, its ``mean``, ``median`` and
+    ``max`` over frames (NaNs ignored), the count of each fit status, and the seconds
+    per stage from the benchmark files.
+    """
+    import pandas as pd
+
+    from perfcap.io import atomic_output, read_json, write_json
+
+    rows = [read_json(p) for p in frame_files]
+    table = pd.DataFrame(rows).sort_values("frame")
+    with atomic_output(metrics_csv) as tmp:
+        table.to_csv(tmp, index=False, float_format="%.4f")
+    summary: dict = {"frames": len(table), "metrics": {}, "status": {}}
+    for column in table.columns:
+        if column in ("frame", "status") or not pd.api.types.is_numeric_dtype(table[column]):
+            continue
+        values = table[column].to_numpy(dtype=float)
+        if np.all(np.isnan(values)):
+            continue
+        summary["metrics"][column] = {
+            "mean": float(np.nanmean(values)),
+            "median": float(np.nanmedian(values)),
+            "max": float(np.nanmax(values)),
+        }
+    for status, count in table["status"].value_counts().items():
+        summary["status"][str(status)] = int(count)
+    summary["seconds"] = stage_seconds(benchmark_files)
+    write_json(summary_json, summary)
+    return summary

@@ -174,10 +174,38 @@ def fits(ds):
     return [fit_path(ds, f) for f in dataset_frames(ds)]
 
 
+def evaluate_frame_inputs(wildcards):
+    """A frame's fit and the model (and the synthetic dataset, if any)."""
+    ds = wildcards.ds
+    inputs = {"fit": fit_path(ds, wildcards.frame), "model": f"results/{ds}/model.npz"}
+    if is_synthetic(ds):
+        inputs["dataset"] = dataset_dir(ds)
+    return inputs
+
+
+def evaluated_frames(wildcards):
+    """Every frame's metrics file."""
+    return [f"results/{wildcards.ds}/eval/frames/{f}.json" for f in frame_names(wildcards.ds)]
+
+
+def stage_benchmarks(wildcards):
+    """Benchmark files of every job whose time the summary reports."""
+    ds = wildcards.ds
+    names = frame_names(ds)
+    files = [f"results/{ds}/benchmarks/model.tsv"]
+    files += [f"results/{ds}/benchmarks/track/{f}.tsv" for f in names]
+    files += [f"results/{ds}/benchmarks/hull/{f}.tsv" for f in names[1:]]
+    if track_params(wildcards)["method"] == "huang2013":
+        files += [f"results/{ds}/benchmarks/partition/{f}.tsv" for f in names[1:]]
+    if is_synthetic(ds):
+        files.append(f"results/{ds}/benchmarks/synth.tsv")
+    return files
+
+
 def all_targets():
     """Everything `snakemake` builds by default."""
     targets = []
     for ds in DATASETS:
         targets.append(f"results/{ds}/check.txt")
-        targets.extend(fits(ds))
+        targets.append(f"results/{ds}/eval/summary.json")
     return targets

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -14,7 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def snakemake(workdir: Path, *args: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(workdir)]
+    cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "workflow" / "Snakefile"), "-d", str(workdir)]
     cmd += ["--cores", "2", "--configfile", str(workdir / "config.yaml"), *args]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
 
@@ -78,3 +79,64 @@ def test_bad_dataset_fails_in_check_naming_the_file(tmp_path: Path):
     log = (tmp_path / "results" / "rec" / "logs" / "check.log").read_text()
     assert f"{data / 'cameras.json'}: 'cameras' must be a non-empty list" in log
     assert "Traceback" not in log
+
+
+SMALL = {
+    "datasets": {
+        "small": {"synth": {"frames": 6, "cameras": 4, "width": 320, "height": 240}},
+    },
+    "hull": {"voxel_size": 0.015},
+}
+
+
+def test_changed_track_parameter_reruns_tracking_not_hulls(tmp_path: Path):
+    write_config(tmp_path, SMALL)
+    assert snakemake(tmp_path).returncode == 0
+    changed = {**SMALL, "track": {"lambda_r": 2.0}}
+    write_config(tmp_path, changed)
+    dry = snakemake(tmp_path, "-n", "--quiet", "rules")
+    assert dry.returncode == 0, dry.stderr[-2000:]
+    text = dry.stdout + dry.stderr
+    assert "track" in text and "evaluate" in text
+    for rule in ("synth", "model", "hull "):
+        assert f"\n{rule}" not in text.replace("hull\t", "hull "), text
+    # Rerunning a single stage by hand: forcing one frame's hull reruns only what it feeds.
+    forced = snakemake(tmp_path, "-n", "--forcerun", "results/small/hull/000003.ply")
+    assert "results/small/hull/000003.ply" in forced.stdout + forced.stderr
+
+
+def test_interrupted_run_resumes(tmp_path: Path):
+    """Kill Snakemake during tracking; the rerun keeps finished frames and completes."""
+    import signal
+    import time
+
+    write_config(tmp_path, SMALL)
+    cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "workflow" / "Snakefile"), "-d", str(tmp_path)]
+    cmd += ["--cores", "1", "--configfile", str(tmp_path / "config.yaml")]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    fits = tmp_path / "results" / "small" / "fit"
+    deadline = time.monotonic() + 300
+    while not (fits / "000002.npz").exists():
+        assert proc.poll() is None, "snakemake finished before it could be interrupted"
+        assert time.monotonic() < deadline
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = {p.name: p.stat().st_mtime_ns for p in fits.glob("*.npz")}
+    assert "000005.npz" not in done
+    # No half-written file is left looking complete: every NPZ present loads.
+    from perfcap.fit import load_fit
+
+    for name in done:
+        load_fit(fits / name)
+    # A killed Snakemake leaves its lock: users unlock, then rerun (README, "Resuming").
+    assert snakemake(tmp_path, "--unlock").returncode == 0
+    rerun = snakemake(tmp_path)
+    assert rerun.returncode == 0, rerun.stderr[-3000:]
+    after = {p.name: p.stat().st_mtime_ns for p in fits.glob("*.npz")}
+    assert set(after) == {f"{f:06d}.npz" for f in range(6)}
+    kept = [name for name in done if after[name] == done[name]]
+    assert "000000.npz" in kept and "000001.npz" in kept
+    assert (tmp_path / "results" / "small" / "eval" / "summary.json").is_file()

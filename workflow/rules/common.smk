@@ -11,7 +11,7 @@ from perfcap.config import stage_params, validate_config
 from perfcap.dataset import frame_name, list_frames
 from perfcap.errors import InputError
 
-CONFIG_SCHEMA = str(Path(workflow.basedir) / "workflow" / "schemas" / "config.schema.yaml")
+CONFIG_SCHEMA = str(Path(workflow.basedir) / "schemas" / "config.schema.yaml")
 
 try:
     validate_config(config, CONFIG_SCHEMA)

@@ -385,3 +385,22 @@ def run_summary(
     summary["seconds"] = stage_seconds(benchmark_files)
     write_json(summary_json, summary)
     return summary
+
+
+def run_export(spec: dict, fits: list[PathLike], model: PathLike, out_dir: PathLike) -> dict:
+    """Stage ``export``: BVH skeleton, joints CSV and the animated mesh sequence."""
+    from perfcap.export import export_fits
+    from perfcap.model import load_model
+
+    dataset = open_spec(spec)
+    tm = load_model(model)
+    info = export_fits(list(fits), tm.faces, tm.joints, dataset.fps, dataset.up, out_dir)
+    logger.info(
+        "export: %d frames to %s (BVH re-import error mean %.1f mm, max %.1f mm: bone "
+        "lengths of the fit vary, the BVH's do not)",
+        info["frames"],
+        out_dir,
+        info["bvh_error_mm"]["mean"],
+        info["bvh_error_mm"]["max"],
+    )
+    return info

@@ -202,10 +202,19 @@ def stage_benchmarks(wildcards):
     return files
 
 
+def export_inputs(wildcards):
+    """Every fit, the model and the dataset (frame rate and up axis)."""
+    inputs = {"fits": fits(wildcards.ds), "model": f"results/{wildcards.ds}/model.npz"}
+    if is_synthetic(wildcards.ds):
+        inputs["dataset"] = dataset_dir(wildcards.ds)
+    return inputs
+
+
 def all_targets():
     """Everything `snakemake` builds by default."""
     targets = []
     for ds in DATASETS:
         targets.append(f"results/{ds}/check.txt")
         targets.append(f"results/{ds}/eval/summary.json")
+        targets.append(f"results/{ds}/export")
     return targets

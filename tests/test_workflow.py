@@ -15,7 +15,15 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def snakemake(workdir: Path, *args: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "workflow" / "Snakefile"), "-d", str(workdir)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "snakemake",
+        "-s",
+        str(REPO / "workflow" / "Snakefile"),
+        "-d",
+        str(workdir),
+    ]
     cmd += ["--cores", "2", "--configfile", str(workdir / "config.yaml"), *args]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
 
@@ -54,6 +62,13 @@ def test_tiny_synthetic_run(tmp_path: Path):
     assert set(summary["seconds"]) >= {"synth", "model", "hull", "partition", "track"}
     metrics = (tmp_path / "results/tiny/eval/metrics.csv").read_text().splitlines()
     assert len(metrics) == 4 and metrics[0].startswith("frame,status,")
+    for name in ("error_curves.png", "bone_lengths.png", "animation.gif", "overlay_000001.png"):
+        assert (tmp_path / "results/tiny/plots" / name).stat().st_size > 1000, name
+    export = tmp_path / "results/tiny/export"
+    assert {p.name for p in export.iterdir()} >= {"skeleton.bvh", "joints.csv", "mesh.glb"}
+    report = snakemake(tmp_path, "--report", str(tmp_path / "report.html"))
+    assert report.returncode == 0, report.stderr[-2000:]
+    assert (tmp_path / "report.html").stat().st_size > 100_000
     # Nothing to do on a second run.
     again = snakemake(tmp_path, "-n")
     assert again.returncode == 0 and "Nothing to be done" in again.stdout + again.stderr
@@ -111,7 +126,15 @@ def test_interrupted_run_resumes(tmp_path: Path):
     import time
 
     write_config(tmp_path, SMALL)
-    cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "workflow" / "Snakefile"), "-d", str(tmp_path)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "snakemake",
+        "-s",
+        str(REPO / "workflow" / "Snakefile"),
+        "-d",
+        str(tmp_path),
+    ]
     cmd += ["--cores", "1", "--configfile", str(tmp_path / "config.yaml")]
     proc = subprocess.Popen(
         cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True

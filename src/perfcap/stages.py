@@ -404,3 +404,110 @@ def run_export(spec: dict, fits: list[PathLike], model: PathLike, out_dir: PathL
         info["bvh_error_mm"]["max"],
     )
     return info
+
+
+def report_frames(frames: list[int], count: int = 3) -> list[int]:
+    """Frames shown in pictures: ``count`` evenly spaced tracked frames (not the first)."""
+    tracked = frames[1:] or frames
+    index = np.unique(np.linspace(0, len(tracked) - 1, min(count, len(tracked))).round())
+    return [tracked[int(i)] for i in index]
+
+
+def run_sequence_plots(
+    spec: dict,
+    metrics_csv: PathLike,
+    fits: list[PathLike],
+    model: PathLike,
+    outputs: dict[str, PathLike],
+    animation_frames: int,
+) -> None:
+    """Stage ``plots``: error curves, bone lengths and the animation of a sequence.
+
+    Parameters
+    ----------
+    spec : dict
+        Dataset.
+    metrics_csv : path-like
+        The evaluation table.
+    fits : list of path-like
+        Every fit, in frame order.
+    model : path-like
+    outputs : dict
+        Paths ``error_curves``, ``bone_lengths`` and ``animation``.
+    animation_frames : int
+        Most frames in the animation.
+    """
+    import pandas as pd
+
+    from perfcap import plots
+    from perfcap.fit import load_fit
+    from perfcap.model import load_model
+
+    dataset = open_spec(spec)
+    tm = load_model(model)
+    plots.plot_error_curves(
+        pd.read_csv(metrics_csv), outputs["error_curves"], title=f"{dataset.name}: errors"
+    )
+    loaded = [load_fit(p, tm.n_vertices) for p in fits]
+    joints = np.array([f["joints"] for f in loaded])
+    truth = dataset.groundtruth_joints()
+    truth_lengths = None
+    if truth is not None:
+        lengths = plots.bone_lengths_by_name(truth[1])
+        truth_lengths = {k: float(np.mean(v)) for k, v in lengths.items()}
+    plots.plot_bone_lengths(
+        plots.bone_lengths_by_name(joints),
+        outputs["bone_lengths"],
+        truth=truth_lengths,
+        title=f"{dataset.name}: bone lengths over {len(loaded)} frames",
+    )
+    plots.animate_sequence(
+        np.array([f["vertices"] for f in loaded]),
+        tm.faces,
+        joints,
+        outputs["animation"],
+        fps=dataset.fps,
+        up=dataset.up,
+        frames=[f["frame"] for f in loaded],
+        max_frames=animation_frames,
+        title=dataset.name,
+    )
+
+
+def run_frame_plots(
+    spec: dict, frame: int, fit: PathLike, model: PathLike, overlay: PathLike, mesh: PathLike
+) -> None:
+    """Stage ``frame_plots``: silhouette overlays of every view and the mesh picture."""
+    from perfcap import plots
+    from perfcap.fit import load_fit
+    from perfcap.model import load_model
+    from perfcap.render import render_silhouette
+
+    dataset = open_spec(spec)
+    tm = load_model(model)
+    f = load_fit(fit, tm.n_vertices)
+    masks = frame_masks(dataset, frame)
+    rendered = [
+        None if m is None else render_silhouette(c, f["vertices"], tm.faces)
+        for c, m in zip(dataset.cameras, masks, strict=True)
+    ]
+    plots.plot_overlays(
+        masks,
+        rendered,
+        overlay,
+        [c.name for c in dataset.cameras],
+        title=f"{dataset.name}, frame {frame}: observed vs fitted silhouettes",
+    )
+    truth = dataset.groundtruth_joints()
+    truth_joints = None
+    if truth is not None and frame in set(truth[0].tolist()):
+        truth_joints = truth[1][int(np.flatnonzero(truth[0] == frame)[0])]
+    plots.plot_mesh_and_skeleton(
+        f["vertices"],
+        tm.faces,
+        f["joints"],
+        mesh,
+        up=dataset.up,
+        title=f"{dataset.name}, frame {frame} ({f['status']})",
+        truth_joints=truth_joints,
+    )

@@ -10,6 +10,7 @@ from snakemake.exceptions import WorkflowError
 from perfcap.config import stage_params, validate_config
 from perfcap.dataset import frame_name, list_frames
 from perfcap.errors import InputError
+from perfcap.stages import report_frames
 
 CONFIG_SCHEMA = str(Path(workflow.basedir) / "schemas" / "config.schema.yaml")
 
@@ -210,6 +211,24 @@ def export_inputs(wildcards):
     return inputs
 
 
+def plot_inputs(wildcards):
+    """The metrics table, every fit, the model and the dataset."""
+    ds = wildcards.ds
+    inputs = {
+        "metrics": f"results/{ds}/eval/metrics.csv",
+        "fits": fits(ds),
+        "model": f"results/{ds}/model.npz",
+    }
+    if is_synthetic(ds):
+        inputs["dataset"] = dataset_dir(ds)
+    return inputs
+
+
+def pictured_frames(ds):
+    """Frames with overlay and mesh pictures: three evenly spaced tracked frames."""
+    return [frame_name(f) for f in report_frames(dataset_frames(ds))]
+
+
 def all_targets():
     """Everything `snakemake` builds by default."""
     targets = []
@@ -217,4 +236,8 @@ def all_targets():
         targets.append(f"results/{ds}/check.txt")
         targets.append(f"results/{ds}/eval/summary.json")
         targets.append(f"results/{ds}/export")
+        targets.append(f"results/{ds}/plots/error_curves.png")
+        for frame in pictured_frames(ds):
+            targets.append(f"results/{ds}/plots/overlay_{frame}.png")
+            targets.append(f"results/{ds}/plots/mesh_{frame}.png")
     return targets

@@ -23,7 +23,12 @@ rule evaluate:
         frames=evaluated_frames,
         benchmarks=stage_benchmarks,
     output:
-        metrics="results/{ds}/eval/metrics.csv",
+        metrics=report(
+            "results/{ds}/eval/metrics.csv",
+            caption="../report/metrics.rst",
+            category="{ds}",
+            subcategory="Accuracy",
+        ),
         summary="results/{ds}/eval/summary.json",
     log:
         "results/{ds}/logs/evaluate.log",

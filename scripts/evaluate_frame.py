@@ -11,6 +11,7 @@ def main() -> None:
         snakemake.input.fit,
         snakemake.input.model,
         snakemake.output[0],
+        targets=snakemake.input.get("targets"),
     )
 
 

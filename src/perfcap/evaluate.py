@@ -69,3 +69,74 @@ def bone_lengths_by_part(joints: np.ndarray) -> dict[int, np.ndarray]:
         child = int(np.flatnonzero(part == PARENTS)[0])
         out[part] = np.linalg.norm(joints[:, child] - joints[:, part], axis=-1)
     return out
+
+
+PHANTOM_DISTANCE = 0.03
+"""Hull points farther than this from the true surface are phantom volume (metres)."""
+
+TRUE_SURFACE_DISTANCE = 0.01
+"""Hull points within this distance of the true surface count as true surface (metres)."""
+
+
+def partition_quality(
+    points: np.ndarray,
+    part: np.ndarray,
+    group: np.ndarray,
+    truth_vertices: np.ndarray,
+    truth_faces: np.ndarray,
+    truth_parts: np.ndarray,
+) -> dict[str, float]:
+    """Partition accuracy and outlier rejection against a ground-truth surface.
+
+    Each hull point's true part is that of the nearest ground-truth surface point (the
+    part of the nearest vertex of the closest triangle).
+
+    Parameters
+    ----------
+    points : (n, 3) float, metres
+        Hull points of one frame.
+    part : (n,) int
+        Predicted part (-1 for none).
+    group : (n,) int
+        0 on a bone, 1 near a joint, 2 outlier.
+    truth_vertices : (W, 3) float, metres
+    truth_faces : (G, 3) int
+    truth_parts : (W,) int
+        Part of each ground-truth vertex.
+
+    Returns
+    -------
+    dict
+        ``part_accuracy`` (points within 1 cm of the truth that are not outliers),
+        ``phantom_fraction`` (points farther than 3 cm), ``phantom_recall`` (phantom points
+        in the outlier group), ``true_dropped`` (points within 1 cm put in the outlier
+        group); NaN where undefined.
+    """
+    import trimesh
+
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) == 0:
+        nan = float("nan")
+        return {"part_accuracy": nan, "phantom_fraction": nan, "phantom_recall": nan,
+                "true_dropped": nan}
+    mesh = trimesh.Trimesh(truth_vertices, truth_faces, process=False)
+    closest, distance, triangle = trimesh.proximity.closest_point(mesh, points)
+    corners = np.asarray(truth_faces)[triangle]
+    nearest = np.argmin(
+        np.linalg.norm(np.asarray(truth_vertices)[corners] - closest[:, None, :], axis=2), axis=1
+    )
+    true_part = np.asarray(truth_parts)[corners[np.arange(len(points)), nearest]]
+    near = distance <= TRUE_SURFACE_DISTANCE
+    phantom = distance > PHANTOM_DISTANCE
+    outlier = np.asarray(group) == 2
+    labelled = near & ~outlier
+
+    def ratio(a: np.ndarray, b: np.ndarray) -> float:
+        return float(a.sum() / b.sum()) if b.any() else float("nan")
+
+    return {
+        "part_accuracy": ratio(labelled & (np.asarray(part) == true_part), labelled),
+        "phantom_fraction": float(phantom.mean()),
+        "phantom_recall": ratio(phantom & outlier, phantom),
+        "true_dropped": ratio(near & outlier, near),
+    }

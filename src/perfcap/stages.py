@@ -302,14 +302,36 @@ def evaluate_frame(
     return row
 
 
-def run_evaluate_frame(spec: dict, frame: int, fit: PathLike, model: PathLike, out: PathLike):
-    """Stage ``evaluate_frame``: one frame's metrics as a JSON object."""
+def run_evaluate_frame(
+    spec: dict,
+    frame: int,
+    fit: PathLike,
+    model: PathLike,
+    out: PathLike,
+    targets: PathLike | None = None,
+):
+    """Stage ``evaluate_frame``: one frame's metrics as a JSON object.
+
+    With ``targets`` and ground-truth meshes with per-vertex parts, the partition's
+    quality is added (``part_accuracy``, ``phantom_fraction``, ``phantom_recall``,
+    ``true_dropped``; see :func:`perfcap.evaluate.partition_quality`).
+    """
+    from perfcap.evaluate import partition_quality
     from perfcap.fit import load_fit
-    from perfcap.io import write_json
+    from perfcap.io import read_mesh, write_json
     from perfcap.model import load_model
+    from perfcap.partition import load_targets
 
     tm = load_model(model)
-    row = evaluate_frame(open_spec(spec), frame, load_fit(fit, tm.n_vertices), tm.faces)
+    dataset = open_spec(spec)
+    row = evaluate_frame(dataset, frame, load_fit(fit, tm.n_vertices), tm.faces)
+    parts_path = dataset.root / "groundtruth" / "mesh_parts.npy"
+    mesh_path = dataset.groundtruth_mesh_path(frame)
+    if targets is not None and mesh_path is not None and parts_path.is_file():
+        t = load_targets(targets)
+        tv, tf, _ = read_mesh(mesh_path)
+        parts = np.load(parts_path, allow_pickle=False)
+        row.update(partition_quality(t["points"], t["part"], t["group"], tv, tf, parts))
     write_json(out, row)
     logger.info("evaluate frame %d: overlap %.2f%%", frame, row["overlap_pct"])
 

@@ -181,6 +181,9 @@ def evaluate_frame_inputs(wildcards):
     inputs = {"fit": fit_path(ds, wildcards.frame), "model": f"results/{ds}/model.npz"}
     if is_synthetic(ds):
         inputs["dataset"] = dataset_dir(ds)
+    first = frame_before(ds, wildcards.frame) is None
+    if not first and track_params(wildcards)["method"] == "huang2013":
+        inputs["targets"] = f"results/{ds}/targets/{wildcards.frame}.npz"
     return inputs
 
 

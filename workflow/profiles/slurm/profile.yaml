@@ -17,7 +17,7 @@ slurm-status-command: squeue
 # one pays the queue latency twice per frame. Grouping the chain submits one job per
 # dataset for partition + track (hulls and evaluations stay separate, in parallel).
 groups:
-  partition: chain
-  track: chain
+  - partition=chain
+  - track=chain
 group-components:
-  chain: 1000
+  - chain=1000

@@ -106,3 +106,33 @@ def test_empty_hull_flows_through(chain: Path, tmp_path: Path):
     before, after = load_fit(previous), load_fit(out)
     np.testing.assert_allclose(after["vertices"], before["vertices"], atol=1e-6)
     np.testing.assert_allclose(after["joints"], before["joints"], atol=1e-6)
+
+
+@pytest.mark.parametrize("method", ["cagniart2010", "articulated_icp"])
+def test_baselines_share_the_fit_format(chain: Path, tmp_path: Path, method: str):
+    from perfcap.stages import run_track
+
+    out = tmp_path / "fit.npz"
+    status = run_track(
+        chain / "model.npz",
+        1,
+        {"method": method},
+        out,
+        tmp_path / "fit.ply",
+        previous=chain / "fit" / "000000.npz",
+        hull=chain / "hull" / "000001.ply",
+    )
+    assert status in ("ok", "retried")
+    fit = load_fit(out, 5000)
+    assert fit["method"] == method and fit["patch_R"].shape == (120, 3, 3)
+    reference = load_fit(chain / "fit" / "000001.npz")
+    # Both baselines land near the huang2013 fit of the same frame.
+    assert np.median(np.linalg.norm(fit["vertices"] - reference["vertices"], axis=1)) < 0.02
+    # The patch transforms reproduce the fitted surface where patches are rigid.
+    model = load_model(chain / "model.npz")
+    p = model.vertex_patch
+    pred = np.einsum("nab,nb->na", fit["patch_R"][p], model.vertices - model.patch_centres[p])
+    pred += model.patch_centres[p] + fit["patch_t"][p]
+    assert np.median(np.linalg.norm(pred - fit["vertices"], axis=1)) < 0.005
+    if method == "articulated_icp":
+        assert fit["local_rotations"].shape == (15, 3, 3)

@@ -46,8 +46,13 @@ def save_fit(
     status: str,
     method: str,
     frame: int,
+    extra: dict[str, np.ndarray] | None = None,
 ) -> None:
-    """Write one frame's fit (the PLY first, so a complete NPZ implies a complete PLY)."""
+    """Write one frame's fit (the PLY first, so a complete NPZ implies a complete PLY).
+
+    ``extra`` holds method-specific state, e.g. ``local_rotations (15, 3, 3)`` and
+    ``root_translation (3,)`` of ``articulated_icp``, carried to the next frame.
+    """
     if ply_path is not None:
         write_mesh(ply_path, vertices, faces)
     arrays = {
@@ -64,6 +69,7 @@ def save_fit(
     for key in ENERGY_KEYS:
         name = key if key == "sigma" else f"energy_{key}"
         arrays[name] = np.asarray(energy.get(key, []), np.float64)
+    arrays.update(extra or {})
     save_npz(npz_path, arrays)
 
 
@@ -102,3 +108,49 @@ def load_fit(path: str | os.PathLike, n_vertices: int | None = None) -> dict[str
     out["method"] = str(data["method"])
     out["frame"] = int(data["frame"])
     return out
+
+
+def patch_transforms(
+    reference: np.ndarray, vertices: np.ndarray, vertex_patch: np.ndarray, centres: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid transform of every patch that best maps its reference vertices to ``vertices``.
+
+    Used to give fits made without patches (``articulated_icp``) the same file format:
+    per patch, the least-squares rotation (Kabsch, batched SVD) about the patch centre.
+
+    Parameters
+    ----------
+    reference : (V, 3) float, metres
+    vertices : (V, 3) float, metres
+    vertex_patch : (V,) int
+    centres : (Np, 3) float, metres
+        Reference patch centres ``c_k``.
+
+    Returns
+    -------
+    R : (Np, 3, 3) float
+    t : (Np, 3) float, metres
+        With ``x_k(v) = R_k (v0 - c_k) + c_k + t_k``.
+    """
+    Np = len(centres)
+    counts = np.bincount(vertex_patch, minlength=Np).astype(np.float64)[:, None]
+    moved_centre = np.stack(
+        [np.bincount(vertex_patch, vertices[:, j], minlength=Np) for j in range(3)], 1
+    ) / np.maximum(counts, 1)
+    a = reference - centres[vertex_patch]
+    b = vertices - moved_centre[vertex_patch]
+    outer = a[:, :, None] * b[:, None, :]
+    cov = np.stack(
+        [
+            np.bincount(vertex_patch, outer[:, i, j], minlength=Np)
+            for i in range(3)
+            for j in range(3)
+        ],
+        1,
+    ).reshape(Np, 3, 3)
+    u, _, vt = np.linalg.svd(cov)
+    d = np.sign(np.linalg.det(np.transpose(vt, (0, 2, 1)) @ np.transpose(u, (0, 2, 1))))
+    fix = np.tile(np.eye(3), (Np, 1, 1))
+    fix[:, 2, 2] = d
+    R = np.transpose(vt, (0, 2, 1)) @ fix @ np.transpose(u, (0, 2, 1))
+    return R, moved_centre - centres

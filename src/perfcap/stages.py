@@ -156,6 +156,51 @@ def _fit_targets(method: str, targets: PathLike | None, hull: PathLike | None):
     return unrestricted_targets(h.vertices, h.normals)
 
 
+def _track_articulated(tm, prev: dict, targets, opts):
+    """One frame of the skeleton-only baseline, returned like the patch tracker's result."""
+    from types import SimpleNamespace
+
+    from perfcap.articulated import ArticulatedState, fit_articulated, rest_articulated_state
+    from perfcap.fit import patch_transforms
+    from perfcap.skeleton import N_JOINTS
+    from perfcap.track import TrackState
+
+    if "local_rotations" in prev:
+        init = ArticulatedState(prev["local_rotations"], prev["root_translation"])
+    else:
+        init = rest_articulated_state()
+    weights = tm.skin_weights
+    if weights is None:
+        # A dataset with part labels only: rigid skinning to each vertex's part.
+        weights = np.zeros((tm.n_vertices, N_JOINTS))
+        weights[np.arange(tm.n_vertices), tm.labels] = 1.0
+    fit = fit_articulated(
+        tm.vertices,
+        tm.faces,
+        weights,
+        tm.joints,
+        targets.points,
+        targets.normals,
+        init,
+        tm.mean_edge,
+        normal_gate=opts.normal_gate,
+        damping=opts.damping,
+    )
+    R, t = patch_transforms(tm.vertices, fit.vertices, tm.vertex_patch, tm.patch_centres)
+    return SimpleNamespace(
+        state=TrackState(R, t, fit.joints),
+        vertices=fit.vertices,
+        energy={"data": np.asarray(fit.energy), "total": np.asarray(fit.energy)},
+        iterations=fit.iterations,
+        seconds=fit.seconds,
+        status=fit.status,
+        extra={
+            "local_rotations": np.asarray(fit.state.local_rotations, np.float32),
+            "root_translation": np.asarray(fit.state.root_translation, np.float32),
+        },
+    )
+
+
 def run_track(
     model: PathLike,
     frame: int,
@@ -214,14 +259,18 @@ def run_track(
         )
         logger.info("track frame %d: the reference model (first frame)", frame)
         return "reference"
-    pm = patch_model(tm)
     prev = load_fit(previous, tm.n_vertices)
     if len(prev["patch_t"]) != Np:
         from perfcap.errors import InputError
 
         raise InputError(f"{previous}: has {len(prev['patch_t'])} patches, the model {Np}")
-    init = TrackState(prev["patch_R"], prev["patch_t"], prev["joints"])
-    result = track_frame(pm, _fit_targets(opts.method, targets, hull), init, opts)
+    tg = _fit_targets(opts.method, targets, hull)
+    if opts.method == "articulated_icp":
+        result = _track_articulated(tm, prev, tg, opts)
+    else:
+        pm = patch_model(tm)
+        init = TrackState(prev["patch_R"], prev["patch_t"], prev["joints"])
+        result = track_frame(pm, tg, init, opts)
     save_fit(
         out_npz,
         out_ply,
@@ -236,6 +285,7 @@ def run_track(
         status=result.status,
         method=opts.method,
         frame=frame,
+        extra=getattr(result, "extra", None),
     )
     logger.info(
         "track frame %d: %s after %d iterations in %.2f s",

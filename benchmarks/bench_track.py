@@ -1,19 +1,33 @@
 """Tracking accuracy and speed on synthetic sequences with ground truth.
 
-Usage: ``python benchmarks/bench_track.py [--motions jumping_jacks,kick] [--frames 30]
-[--views 8] [--width 1024 --height 768] [--methods huang2013,cagniart2010] [--noise]
-[--set track.KEY=VALUE ...]``
+Usage::
 
-Prints, per motion and method: mean joint error (14 joints, mm), mean and p95 surface
-error (mm), bone-length standard deviation (cm, worst part), seconds per frame of the
-track stage (without process start) with its E-step / assembly / solve breakdown,
-iterations per frame and the statuses.
+    python benchmarks/bench_track.py [--motions jumping_jacks,kick,arms_cross,bvh]
+        [--frames 30] [--views 8] [--width 1024 --height 768] [--noise]
+        [--methods huang2013,cagniart2010] [--set SECTION.KEY=VALUE ...]
+        [--suite issue] [--sweep-patches 100,200,300,400] [--sweep-targets 0.05,...]
+        [--workdir DIR]
+
+Per motion and method it prints: mean joint error (14 joints, mm), mean and p95 surface
+error (mm), silhouette overlap error (the fitted mesh rendered into every view against
+the observed silhouettes, %), the largest per-part bone-length standard deviation (cm),
+the median seconds per frame of the track stage (inside the process) with its E-step /
+assembly / solve split, iterations per frame, the drift ratio (mean joint error of the
+last 10 frames over the first 10) and the statuses.
+
+``--suite issue`` runs the tables of the tracking issue: clean 8-view sequences,
+noisy 4-view sequences (blobs and holes) and a 100-frame drift check.
+``--sweep-patches`` and ``--sweep-targets`` (``partition.keep_fraction`` values) time
+the track stage against the number of patches and of targets.
+
+Synthetic datasets are cached in ``--workdir`` by motion, views, size, frames and noise.
 """
 
 from __future__ import annotations
 
 import argparse
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -21,37 +35,166 @@ import yaml
 
 from perfcap.config import section_defaults
 from perfcap.dataset import open_dataset
-from perfcap.evaluate import bone_lengths_by_part, joint_error, surface_error
+from perfcap.evaluate import bone_lengths_by_part, joint_error, overlap_errors, surface_error
 from perfcap.io import read_mesh
 from perfcap.pipeline import track_sequence
+from perfcap.skeleton import PART_NAMES
 from perfcap.synth import write_synthetic_dataset
 
+HEADER = (
+    f"{'motion':<14}{'method':<14}{'joint mm':>9}{'surf mm':>8}{'p95 mm':>8}{'overlap %':>10}"
+    f"{'bone cm':>8}{'s/frame':>8}{'e-step':>7}{'assem':>7}{'solve':>7}{'iters':>6}"
+    f"{'drift':>6}  status"
+)
 
-def make_dataset(root: Path, motion: str, args) -> Path:
-    out = root / (
-        f"{motion}_{args.views}v_{args.width}x{args.height}_{args.frames}f"
-        f"{'_noisy' if args.noise else ''}"
-    )
+
+def make_dataset(root: Path, motion: str, frames: int, views: int, size, noise: bool, bvh):
+    """The cached synthetic dataset of a motion (rendered on first use)."""
+    width, height = size
+    out = root / f"{motion}_{views}v_{width}x{height}_{frames}f{'_noisy' if noise else ''}"
     if (out / "dataset.json").exists():
         return out
     p = section_defaults("synth")
-    p.update(motion=motion, frames=args.frames, width=args.width, height=args.height)
-    if args.views == 4:
+    p.update(motion=motion, frames=frames, width=width, height=height)
+    if views == 4:
         p["rig"] = "humaneva"
     else:
-        p["cameras"] = args.views
+        p["cameras"] = views
     if motion == "bvh":
-        p["bvh"] = args.bvh
+        p["bvh"] = bvh
         p["bvh_start"] = 600
-    if args.noise:
+    if noise:
         p["noise"].update(blobs=3, blob_radius_px=10.0, holes=3, hole_radius_px=6.0)
     write_synthetic_dataset(out, p, name=out.name)
     return out
 
 
+def evaluate_sequence(ds, method: str, overrides: dict, overlap: bool = True) -> dict:
+    """Track a whole dataset and measure it against its ground truth."""
+    _, truth = ds.groundtruth_joints()
+    faces = ds.model().faces
+    rows = {k: [] for k in ("joint", "surf", "p95", "overlap", "secs", "parts", "iters")}
+    statuses, joints, targets = [], [], []
+    for out in track_sequence(
+        ds,
+        model_options=overrides["model"] or None,
+        hull_options=overrides["hull"] or None,
+        partition_options=overrides["partition"] or None,
+        track_options={"method": method, **overrides["track"]},
+    ):
+        fit = out.fit
+        rows["joint"].append(joint_error(fit.state.joints, truth[out.frame]))
+        tv, tf, _ = read_mesh(ds.groundtruth_mesh_path(out.frame))
+        mean, p95 = surface_error(fit.vertices, tv, tf)
+        rows["surf"].append(mean)
+        rows["p95"].append(p95)
+        if overlap:
+            masks = [
+                ds.silhouette(c.name, out.frame)
+                if ds.silhouette_path(c.name, out.frame).exists()
+                else None
+                for c in ds.cameras
+            ]
+            rows["overlap"].append(
+                np.nanmean(overlap_errors(ds.cameras, fit.vertices, faces, masks))
+            )
+        rows["secs"].append(fit.seconds)
+        rows["parts"].append([fit.timings.get(k, 0.0) for k in ("e_step", "assembly", "solve")])
+        rows["iters"].append(fit.iterations)
+        statuses.append(fit.status)
+        joints.append(fit.state.joints)
+        keep = out.targets.get("keep")
+        targets.append(int(np.count_nonzero(keep)) if keep is not None else out.hull_points)
+    bones = bone_lengths_by_part(np.array(joints))
+    sd = {PART_NAMES[p]: float(np.std(v)) for p, v in bones.items()}
+    jerr = np.array(rows["joint"])
+    names, counts = np.unique(statuses, return_counts=True)
+    return {
+        "joint": float(jerr.mean()),
+        "surf": float(np.mean(rows["surf"])),
+        "p95": float(np.mean(rows["p95"])),
+        "overlap": float(np.mean(rows["overlap"])) if overlap else float("nan"),
+        "bone_sd": max(sd.values()),
+        "bone_part": max(sd, key=sd.get),
+        "secs": float(np.median(rows["secs"])),
+        "parts": np.median(np.array(rows["parts"]), axis=0),
+        "iters": float(np.mean(rows["iters"])),
+        "drift": float(jerr[-10:].mean() / jerr[:10].mean()) if len(jerr) >= 20 else float("nan"),
+        "status": ", ".join(f"{n} {c}" for n, c in zip(names, counts, strict=True)),
+        "targets": float(np.median(targets)),
+        "joint_series": jerr,
+    }
+
+
+def row(motion: str, method: str, m: dict) -> str:
+    br = m["parts"]
+    return (
+        f"{motion:<14}{method:<14}{1000 * m['joint']:9.1f}{1000 * m['surf']:8.1f}"
+        f"{1000 * m['p95']:8.1f}{m['overlap']:10.2f}{100 * m['bone_sd']:8.2f}{m['secs']:8.3f}"
+        f"{br[0]:7.3f}{br[1]:7.3f}{br[2]:7.3f}{m['iters']:6.1f}{m['drift']:6.2f}  {m['status']}"
+    )
+
+
+def table(root: Path, args, motions, methods, frames, views, noise, overrides) -> None:
+    print(
+        f"\n{frames} frames, {views} views, {args.width}x{args.height}"
+        f"{', noisy (3 blobs r<=10 px, 3 holes r<=6 px per view)' if noise else ''}"
+        f"; overrides {overrides}"
+    )
+    print(HEADER, flush=True)
+    for motion in motions:
+        path = make_dataset(root, motion, frames, views, (args.width, args.height), noise, args.bvh)
+        ds = open_dataset(path)
+        for method in methods:
+            print(row(motion, method, evaluate_sequence(ds, method, overrides)), flush=True)
+
+
+def drift_check(root: Path, args, overrides, frames: int = 100) -> None:
+    path = make_dataset(
+        root, "jumping_jacks", frames, 8, (args.width, args.height), False, args.bvh
+    )
+    m = evaluate_sequence(open_dataset(path), "huang2013", overrides, overlap=False)
+    j = 1000 * m["joint_series"]
+    print(f"\n{frames}-frame drift check (jumping_jacks, 8 views, huang2013)")
+    print(f"{'frames':<10}{'joint mm':>9}")
+    for lo in range(0, len(j), 10):
+        print(f"{lo + 1:>3}-{min(lo + 10, len(j)):<6}{j[lo : lo + 10].mean():9.1f}")
+    print(f"last 10 / first 10 = {j[-10:].mean() / j[:10].mean():.2f} (bar: 1.5)", flush=True)
+
+
+def sweep(root: Path, args, overrides, key: str, values: list) -> None:
+    """Track-stage time against a model or partition parameter."""
+    path = make_dataset(
+        root,
+        args.motions.split(",")[0],
+        args.frames,
+        args.views,
+        (args.width, args.height),
+        args.noise,
+        args.bvh,
+    )
+    ds = open_dataset(path)
+    section, _, name = key.partition(".")
+    print(f"\ntrack-stage time against {key} ({path.name}, huang2013)")
+    print(
+        f"{key:>26}{'targets':>9}{'s/frame':>9}{'e-step':>8}{'assem':>7}{'solve':>7}"
+        f"{'iters':>6}{'joint mm':>9}"
+    )
+    for value in values:
+        o = {s: dict(v) for s, v in overrides.items()}
+        o[section][name] = value
+        m = evaluate_sequence(ds, "huang2013", o, overlap=False)
+        br = m["parts"]
+        print(
+            f"{value!s:>26}{m['targets']:9.0f}{m['secs']:9.3f}{br[0]:8.3f}{br[1]:7.3f}"
+            f"{br[2]:7.3f}{m['iters']:6.1f}{1000 * m['joint']:9.1f}",
+            flush=True,
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--motions", default="jumping_jacks,kick,arms_cross")
+    parser.add_argument("--motions", default="jumping_jacks,kick,arms_cross,bvh")
     parser.add_argument("--methods", default="huang2013,cagniart2010")
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--views", type=int, default=8)
@@ -62,7 +205,10 @@ def main() -> None:
         "--bvh", default=str(Path(__file__).parents[2] / "shared/data/cmu/01_01.bvh")
     )
     parser.add_argument("--workdir", help="keep the synthetic datasets here and reuse them")
-    parser.add_argument("--set", action="append", default=[], metavar="track.KEY=VALUE")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    parser.add_argument("--suite", choices=["issue"], help="run the issue's tables")
+    parser.add_argument("--sweep-patches", help="comma-separated model.n_patches values")
+    parser.add_argument("--sweep-targets", help="comma-separated partition.keep_fraction values")
     args = parser.parse_args()
     overrides: dict[str, dict] = {"track": {}, "partition": {}, "hull": {}, "model": {}}
     for item in args.set:
@@ -71,53 +217,22 @@ def main() -> None:
         overrides[section][name] = yaml.safe_load(value)
     root = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="bench_track_"))
     root.mkdir(parents=True, exist_ok=True)
-    header = (
-        f"{'motion':<14}{'method':<14}{'joint mm':>9}{'surf mm':>9}{'p95 mm':>8}{'bone cm':>8}"
-        f"{'s/frame':>9}{'e-step':>8}{'assem':>7}{'solve':>7}{'iters':>6}  status"
-    )
-    print(
-        f"{args.frames} frames, {args.views} views, {args.width}x{args.height}"
-        f"{', noisy' if args.noise else ''}; overrides {overrides}"
-    )
-    print(header)
-    for motion in args.motions.split(","):
-        ds = open_dataset(make_dataset(root, motion, args))
-        _, gt = ds.groundtruth_joints()
-        for method in args.methods.split(","):
-            jerr, smean, sp95, secs, parts, iters, statuses, joints = [], [], [], [], [], [], [], []
-            track_opts = {"method": method, **overrides["track"]}
-            for out in track_sequence(
-                ds,
-                model_options=overrides["model"] or None,
-                hull_options=overrides["hull"] or None,
-                partition_options=overrides["partition"] or None,
-                track_options=track_opts,
-            ):
-                fit = out.fit
-                jerr.append(joint_error(fit.state.joints, gt[out.frame]))
-                tv, tf, _ = read_mesh(ds.groundtruth_mesh_path(out.frame))
-                m, p = surface_error(fit.vertices, tv, tf)
-                smean.append(m)
-                sp95.append(p)
-                secs.append(fit.seconds)
-                parts.append([fit.timings.get(k, 0.0) for k in ("e_step", "assembly", "solve")])
-                iters.append(fit.iterations)
-                statuses.append(fit.status)
-                joints.append(fit.state.joints)
-            bones = bone_lengths_by_part(np.array(joints))
-            bone_sd = max(float(np.std(v)) for v in bones.values())
-            br = np.median(np.array(parts), axis=0)
-            names, counts = np.unique(statuses, return_counts=True)
-            print(
-                f"{motion:<14}{method:<14}{1000 * np.mean(jerr):9.1f}{1000 * np.mean(smean):9.1f}"
-                f"{1000 * np.mean(sp95):8.1f}{100 * bone_sd:8.2f}{np.median(secs):9.3f}"
-                f"{br[0]:8.3f}{br[1]:7.3f}{br[2]:7.3f}{np.mean(iters):6.1f}  "
-                + ", ".join(f"{n} {c}" for n, c in zip(names, counts, strict=True)),
-                flush=True,
-            )
-            last, first = np.mean(jerr[-10:]), np.mean(jerr[:10])
-            if len(jerr) >= 30:
-                print(f"{'':<28}drift: last-10 / first-10 joint error = {last / first:.2f}")
+    motions, methods = args.motions.split(","), args.methods.split(",")
+    start = time.perf_counter()
+    if args.sweep_patches or args.sweep_targets:
+        if args.sweep_patches:
+            values = [int(v) for v in args.sweep_patches.split(",")]
+            sweep(root, args, overrides, "model.n_patches", values)
+        if args.sweep_targets:
+            values = [float(v) for v in args.sweep_targets.split(",")]
+            sweep(root, args, overrides, "partition.keep_fraction", values)
+    elif args.suite == "issue":
+        table(root, args, motions, methods, args.frames, 8, False, overrides)
+        table(root, args, motions, methods, args.frames, 4, True, overrides)
+        drift_check(root, args, overrides)
+    else:
+        table(root, args, motions, methods, args.frames, args.views, args.noise, overrides)
+    print(f"\n({time.perf_counter() - start:.0f} s)")
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ def main() -> None:
         previous=snakemake.input.get("previous"),
         targets=snakemake.input.get("targets"),
         hull=snakemake.input.get("hull"),
+        before_previous=snakemake.input.get("before_previous"),
     )
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from perfcap.skeleton import PARENTS, PART_JOINTS
@@ -117,8 +119,12 @@ def partition_quality(
     points = np.asarray(points, dtype=np.float64)
     if len(points) == 0:
         nan = float("nan")
-        return {"part_accuracy": nan, "phantom_fraction": nan, "phantom_recall": nan,
-                "true_dropped": nan}
+        return {
+            "part_accuracy": nan,
+            "phantom_fraction": nan,
+            "phantom_recall": nan,
+            "true_dropped": nan,
+        }
     mesh = trimesh.Trimesh(truth_vertices, truth_faces, process=False)
     closest, distance, triangle = trimesh.proximity.closest_point(mesh, points)
     corners = np.asarray(truth_faces)[triangle]
@@ -140,3 +146,36 @@ def partition_quality(
         "phantom_recall": ratio(phantom & outlier, phantom),
         "true_dropped": ratio(near & outlier, near),
     }
+
+
+def overlap_errors(
+    cameras: Sequence, vertices: np.ndarray, faces: np.ndarray, observed: Sequence
+) -> np.ndarray:
+    """Silhouette overlap error of a fitted mesh in every view (DESIGN.md section 7).
+
+    The mesh is rendered into each view with :func:`perfcap.render.render_silhouette`
+    and compared with the observed silhouette by :func:`perfcap.render.overlap_error`:
+    ``|rendered XOR observed| / |observed|``.
+
+    Parameters
+    ----------
+    cameras : sequence of perfcap.cameras.Camera
+    vertices : (V, 3) float, metres
+        Fitted vertices.
+    faces : (F, 3) int
+    observed : sequence of (height, width) bool or None
+        One silhouette per camera; None for a missing view.
+
+    Returns
+    -------
+    (n_views,) float, percent
+        ``nan`` for a missing view or an empty observed silhouette; the frame's error
+        is ``np.nanmean`` of it.
+    """
+    from perfcap.render import overlap_error, render_silhouette
+
+    out = np.full(len(cameras), np.nan)
+    for i, (camera, mask) in enumerate(zip(cameras, observed, strict=True)):
+        if mask is not None:
+            out[i] = overlap_error(render_silhouette(camera, vertices, faces), mask)
+    return out

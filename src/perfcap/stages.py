@@ -210,6 +210,7 @@ def run_track(
     previous: PathLike | None = None,
     targets: PathLike | None = None,
     hull: PathLike | None = None,
+    before_previous: PathLike | None = None,
 ) -> str:
     """Stage ``track``: fit one frame from the previous fit; the first frame is the model.
 
@@ -228,6 +229,9 @@ def run_track(
         ``targets/<frame>.npz`` (``huang2013``).
     hull : path-like, optional
         ``hull/<frame>.ply`` (the methods without partition).
+    before_previous : path-like, optional
+        ``fit/<frame-2>.npz``: with it the patch tracker starts from a constant-velocity
+        prediction (``track.velocity``).
 
     Returns
     -------
@@ -269,7 +273,11 @@ def run_track(
         result = _track_articulated(tm, prev, tg, opts)
     else:
         pm = patch_model(tm)
-        init = TrackState(prev["patch_R"], prev["patch_t"], prev["joints"])
+        prior = None
+        if before_previous is not None:
+            older = load_fit(before_previous, tm.n_vertices)
+            prior = TrackState(older["patch_R"], older["patch_t"], older["joints"])
+        init = TrackState(prev["patch_R"], prev["patch_t"], prev["joints"], prior=prior)
         result = track_frame(pm, tg, init, opts)
     save_fit(
         out_npz,

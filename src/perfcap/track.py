@@ -8,44 +8,131 @@ Methods (``TrackOptions.method``):
     outlier class and a normal gate; the M-step is one Gauss-Newton step on 6 unknowns
     per patch (a small rotation applied on the left, ``R <- exp([w]x) R``, and a
     translation) and 3 per joint, minimising
-    ``E = lambda_r E_r + lambda_d E_data + lambda_b E_bone``.
+    ``E = lambda_r E_r + lambda_d E_data + lambda_b E_bone + lambda_l E_skeleton``.
 ``cagniart2010``
     Cagniart, Boyer & Ilic (2010): the same patch tracker on all hull points, with no
-    partition and no bone term; joints are read out afterwards by least squares from
-    the patch transforms through the bone binding.
+    partition and no bone or skeleton term; joints are read out afterwards by least
+    squares from the patch transforms through the bone binding.
 ``articulated_icp``
     Skeleton only (see :mod:`perfcap.articulated`).
 
 Each energy term is a weighted *mean* of squared residuals (divided by the sum of its
 weights), so the lambdas keep their meaning whatever the mesh resolution, the number
 of patches or the number of targets. Residuals are in metres.
+
+Departures from the published formulation
+-----------------------------------------
+:meth:`TrackOptions.paper` restores it. Each change below fixes a failure measured
+with ``benchmarks/bench_track.py`` on the synthetic sequences (8 views 1024x768 and 4
+noisy views; numbers are mean joint errors over 14 joints, 20-30 frames):
+
+- **Rigid skeleton** (``lambda_l``). The bone term only asks each patch's foot to lie
+  on its bone at ``gamma``; with free joints a whole limb can slide along itself with
+  its joints, the bone lengths jitter (2.5 cm SD on the upper arms) and, as frames
+  pass, whole chains end up displaced (legs 6 cm up in jumping jacks). The skeleton
+  is a tree of rigid parts, so the distances between the joints of each part (its
+  joint and its children's) keep their reference values: 30 frames of jumping jacks
+  with the true surface as targets 13.5 -> 5.6 mm, from the hull 24 -> 13 mm.
+- **Point-to-plane data** (``tangential_weight`` 0.1). Nearest-vertex correspondences
+  are wrong *along* the surface by about the motion; their tangential residuals anchor
+  the surface where it was (ICP's sliding problem), so a 5 cm whole-body motion of the
+  CMU clip was 80 % unrecovered after 30 iterations. Weighing the tangential part by
+  0.1 lets the normal residuals slide the surface (the rigidity, bone and skeleton
+  terms hold the tangential directions): CMU clip 31 -> 8 mm, noisy 4-view jumping
+  jacks 17 -> 7 mm. The data mean is rescaled by ``3 / (1 + 2 mu)`` (the effective
+  dimensions of the metric), and ``lambda_d = 2`` is the middle of the range that was
+  good on every sequence (raw weights 3-10; at 1 the noisy sequences lose track).
+- **Stronger bone binding** (``lambda_b`` 10): the surface follows the rigid skeleton
+  instead of dragging it (CMU clip 9.4 -> 8.1 mm, noisy kick 6.0 -> 5.1 mm).
+- **Stiff start** (``stiffness_start`` 16, halved per iteration): the first
+  iterations move patches nearly rigidly, before correspondences are trusted
+  (ALGORITHM.md's observation that the EM locks into wrong matches under large
+  motions; 6.2 -> 5.3 mm on jumping jacks).
+- **Constant velocity** (``velocity`` 1, :func:`predict_state`): each frame starts
+  from the previous fit moved on by the last frame's per-patch rigid motion; one
+  iteration fewer per frame and 8.7 -> 8.1 mm on the CMU clip.
+- **sigma floor 0.3 e** (was 0.5 e): with point-to-plane residuals the floor is no
+  longer needed to absorb the vertex spacing, only the hull's voxel quantisation
+  (``h / sqrt(12)``, 3 mm at 1 cm voxels); 0.3 e is about twice that at ``e`` = 2 cm
+  and halves the joint error on clean data (CMU clip 6.0 -> 4.9 mm, crossed arms
+  4.0 -> 1.6 mm); 0.2 e loses track in jumping jacks.
+- **16 candidate vertices per target** (was 32, fewer at small sigma, see
+  :func:`candidate_count`): at large sigma 32 candidates smear the assignment over
+  the far side of limbs (CMU clip 8.1 -> 6.1 mm) and cost twice the E-step.
+
+Failure handling: a frame without usable targets keeps the previous shape and pose
+(``no-targets``); non-finite values, a final energy above ``energy_jump`` times the
+first iteration's or a bone length changing by more than ``bone_jump`` flag it
+``diverged``, and with ``retry`` it is fitted again from the previous frame with
+:func:`conservative` settings (``retried`` when that succeeds; otherwise the previous
+fit is kept).
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from perfcap.errors import InputError
-from perfcap.skeleton import N_JOINTS, PART_JOINTS
+from perfcap.skeleton import CHILDREN, N_JOINTS, PART_JOINTS
 
 METHODS = ("huang2013", "cagniart2010", "articulated_icp")
 STATUSES = ("ok", "no-targets", "diverged", "retried")
+ENERGY_TERMS = ("data", "rigidity", "bone", "length", "total")
+
+
+def _skeleton_edges() -> np.ndarray:
+    """Joint pairs ``(E, 2)`` fixed relative to each other: within each rigid part, every
+    pair among the part's joint and its children (a bone for a one-child part; for pelvis
+    and neck also hip-hip, neck-hip, shoulder-shoulder, head-shoulder)."""
+    edges = []
+    for part in PART_JOINTS:
+        members = (part, *CHILDREN[part])
+        edges += [(a, b) for i, a in enumerate(members) for b in members[i + 1 :]]
+    return np.array(edges, dtype=np.int64)
+
+
+SKELETON_EDGES = _skeleton_edges()
+
+
+def skeleton_edge_lengths(joints: np.ndarray) -> np.ndarray:
+    """Lengths ``(E,)`` in metres of :data:`SKELETON_EDGES` for ``(15, 3)`` joints."""
+    return np.linalg.norm(joints[SKELETON_EDGES[:, 0]] - joints[SKELETON_EDGES[:, 1]], axis=1)
 
 
 @dataclass(frozen=True)
 class TrackOptions:
     """Parameters of the tracker (see config/README.md, section ``track``).
 
+    The defaults differ from the paper's formulation (:meth:`paper`) where
+    ``benchmarks/bench_track.py`` measured a clear gain on every clean and noisy
+    synthetic sequence (see the module docstring for the numbers and reasons):
+    point-to-plane-dominated data (``tangential_weight``), a rigid skeleton
+    (``lambda_l``), a stronger bone binding (``lambda_b``), a stiff start
+    (``stiffness_start``) and constant-velocity starts (``velocity``).
+
     Attributes
     ----------
     method : str
         One of :data:`METHODS`.
     lambda_d, lambda_r, lambda_b : float
-        Weights of the data, rigidity and bone-binding terms (the paper's 10, 1, 1).
+        Weights of the data, rigidity and bone-binding terms (the paper: 10, 1, 1;
+        default 2, 1, 10). Each term is a weighted mean; the data mean is rescaled by
+        ``3 / (1 + 2 tangential_weight)`` so that it keeps the size of a point-to-point
+        mean square whatever the metric.
+    lambda_l : float
+        Weight of the skeleton term: the mean squared change, in square metres, of the
+        distances between the joints of each rigid part (the bones, and for pelvis and
+        neck also hip-hip, neck-hip, shoulder-shoulder and head-shoulder) from the
+        reference. 0 is the paper's free joints; default 100.
+    tangential_weight : float
+        ``mu`` of the data metric ``A = mu I + (1 - mu) m m^T`` (``m`` the target
+        normal): 1 is the paper's point-to-point distance, default 0.1.
     max_iterations : int
         EM iterations per frame.
     convergence : float
@@ -54,6 +141,9 @@ class TrackOptions:
         Initial sigma of the E-step, in mean edges.
     sigma_min : float
         Floor of sigma, in mean edges (targets are only as precise as the hull).
+    sigma_decay : float
+        sigma never falls faster than this factor per iteration (0: the plain EM
+        update).
     outlier_weight : float
         Constant weight of the outlier class against ``exp(-d^2 / 2 sigma^2)``.
     normal_gate : float
@@ -61,44 +151,89 @@ class TrackOptions:
     min_weight : float
         Assignments with a smaller posterior are dropped from the M-step.
     neighbours : int
-        Nearest predicted vertices examined per target in the E-step.
+        Most nearest predicted vertices examined per target in the E-step (fewer at
+        small sigma, see :func:`candidate_count`).
     damping : float
         Levenberg-Marquardt damping, relative to the diagonal of the normal matrix.
+    stiffness_start, stiffness_decay : float
+        Rigidity weight multiplier of the first iteration and its decay per
+        iteration, down to 1 (1: off; default 16 and 0.5, i.e. 5 stiff iterations).
+        A stiff start moves patches together first and keeps the EM from locking onto
+        wrong correspondences under large motions.
+    velocity : float
+        Start each frame from the previous fit moved on by this fraction of the last
+        frame's motion (``TrackState.prior``, :func:`predict_state`); 0 is the paper's
+        warm start. Default 1 (constant velocity).
     bone_jump : float
         A relative change of any bone length beyond this flags the frame as diverged.
+    energy_jump : float
+        A final energy above this multiple of the first iteration's flags the frame as
+        diverged.
     retry : bool
         Retry a diverged frame from the previous fit with conservative settings.
     """
 
     method: str = "huang2013"
-    lambda_d: float = 10.0
+    lambda_d: float = 2.0
     lambda_r: float = 1.0
-    lambda_b: float = 1.0
+    lambda_b: float = 10.0
+    lambda_l: float = 100.0
+    tangential_weight: float = 0.1
     max_iterations: int = 30
     convergence: float = 0.07
     sigma_init: float = 4.0
-    sigma_min: float = 0.5
+    sigma_min: float = 0.3
+    sigma_decay: float = 0.0
     outlier_weight: float = 0.01
     normal_gate: float = 0.5
     min_weight: float = 1e-4
-    neighbours: int = 32
+    neighbours: int = 16
     damping: float = 1e-3
-    bone_jump: float = 0.2
-    retry: bool = True
-    stiffness_start: float = 1.0
+    stiffness_start: float = 16.0
     stiffness_decay: float = 0.5
-    sigma_decay: float = 0.0
+    velocity: float = 1.0
+    bone_jump: float = 0.2
+    energy_jump: float = 10.0
+    retry: bool = True
+
+    @classmethod
+    def paper(cls, **changes) -> TrackOptions:
+        """The published formulation: point-to-point data, free joints, the paper's
+        weights (10, 1, 1), warm start from the previous fit, no stiffness schedule."""
+        base = {
+            "lambda_d": 10.0,
+            "lambda_b": 1.0,
+            "lambda_l": 0.0,
+            "tangential_weight": 1.0,
+            "stiffness_start": 1.0,
+            "velocity": 0.0,
+        }
+        return cls(**{**base, **changes})
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise InputError(
                 f"track.method: unknown method {self.method!r} (expected {', '.join(METHODS)})"
             )
-        for name in ("lambda_d", "lambda_r", "lambda_b", "outlier_weight", "damping"):
+        for name in (
+            "lambda_d",
+            "lambda_r",
+            "lambda_b",
+            "lambda_l",
+            "outlier_weight",
+            "damping",
+            "velocity",
+        ):
             if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise InputError(f"track.{name}: must be finite and >= 0")
         if self.max_iterations < 1:
             raise InputError("track.max_iterations: must be at least 1")
+        if not (self.bone_jump > 0 and self.energy_jump > 0):
+            raise InputError("track.bone_jump and track.energy_jump: must be > 0")
+        if not 0.0 <= self.tangential_weight <= 1.0:
+            raise InputError("track.tangential_weight: must be in [0, 1]")
+        if self.stiffness_start < 1.0 or not 0.0 <= self.stiffness_decay <= 1.0:
+            raise InputError("track.stiffness_start >= 1 and 0 <= track.stiffness_decay <= 1")
 
 
 @dataclass
@@ -113,14 +248,22 @@ class TrackState:
         Patch translations.
     joints : (15, 3) float, metres
         Joint positions.
+    prior : TrackState or None
+        The fit of the frame before, when known: with it, :func:`predict_state`
+        extrapolates the motion (constant velocity) to start the next frame.
     """
 
     R: np.ndarray
     t: np.ndarray
     joints: np.ndarray
+    prior: TrackState | None = None
 
     def copy(self) -> TrackState:
-        return TrackState(self.R.copy(), self.t.copy(), self.joints.copy())
+        return TrackState(self.R.copy(), self.t.copy(), self.joints.copy(), self.prior)
+
+    def without_prior(self) -> TrackState:
+        """The same unknowns with no history (what a fit stores as its ``prior``)."""
+        return TrackState(self.R, self.t, self.joints)
 
 
 @dataclass
@@ -174,6 +317,13 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
     a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
     b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
     return np.eye(3) + a * K + b * (K @ K)
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Angle-axis vectors ``(n, 3)`` of rotation matrices ``(n, 3, 3)`` (inverse of exp_so3)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_rotvec()
 
 
 def axial(M: np.ndarray) -> np.ndarray:
@@ -237,10 +387,16 @@ class PatchModel:
     beta0: np.ndarray
     part_adjacency: np.ndarray
     mean_edge: float
+    rest_edges: np.ndarray = field(default_factory=lambda: np.zeros(len(SKELETON_EDGES)))
 
     @property
     def n_patches(self) -> int:
         return len(self.centres)
+
+    @cached_property
+    def layout(self) -> SystemLayout:
+        """Sparsity pattern of the normal matrix (computed once per model)."""
+        return system_layout(self.n_patches, self.pairs, self.bone_a, self.bone_b)
 
 
 def rigidity_moments(
@@ -360,7 +516,44 @@ def patch_model(model) -> PatchModel:
         beta0=np.asarray(model.beta0, dtype=np.float64),
         part_adjacency=adjacency15,
         mean_edge=float(model.mean_edge),
+        rest_edges=skeleton_edge_lengths(np.asarray(model.joints, dtype=np.float64)),
     )
+
+
+def predict_state(pm: PatchModel, state: TrackState, fraction: float = 1.0) -> TrackState:
+    """Extrapolate each patch's rigid motion from ``state.prior`` to ``state`` one frame on.
+
+    Patch k's pose is ``T_k = (R_k, p_k)`` with ``p_k = c_k + t_k`` (its centre). The
+    motion of the last frame, ``D_k = T_k T_k'^-1`` (``'`` = prior), is applied once more,
+    scaled to ``fraction`` of its angle and translation: a patch turning about a joint
+    keeps turning about it, which a linear extrapolation of ``t`` alone would not do.
+    Joints move on linearly by the same fraction.
+
+    Parameters
+    ----------
+    pm : PatchModel
+    state : TrackState
+        The last fit, with its ``prior``; without one it is returned unchanged.
+    fraction : float
+        1 for constant velocity, 0 for a plain warm start.
+
+    Returns
+    -------
+    TrackState
+        Without a prior (the extrapolation is a starting point, not a fit).
+    """
+    prior = state.prior
+    if prior is None or fraction == 0.0:
+        return state.without_prior().copy()
+    p1, p0 = pm.centres + state.t, pm.centres + prior.t
+    D = state.R @ np.transpose(prior.R, (0, 2, 1))
+    w = fraction * log_so3(D)
+    Dw = exp_so3(w)
+    # Translation of the scaled motion: p0 -> p1 becomes p1 -> Dw p1 + fraction * (p1 - D p0)
+    # (exact for fraction 1; a proportional screw otherwise).
+    p = np.einsum("kab,kb->ka", Dw, p1) + fraction * (p1 - np.einsum("kab,kb->ka", D, p0))
+    joints = state.joints + fraction * (state.joints - prior.joints)
+    return TrackState(Dw @ state.R, p - pm.centres, joints)
 
 
 def rest_state(pm: PatchModel, joints: np.ndarray) -> TrackState:
@@ -520,92 +713,324 @@ def e_step(
     Assignments
     """
     positions, normals = own_predictions(pm, state)
-    V = len(positions)
-    k = min(opts.neighbours, V)
+    n, V = len(targets), len(positions)
+    k = min(opts.neighbours, candidate_count(sigma, pm.mean_edge), V)
     dist, idx = cKDTree(positions).query(targets.points, k=k, distance_upper_bound=3.0 * sigma)
-    dist, idx = dist.reshape(len(targets), k), idx.reshape(len(targets), k)
-    rows = np.repeat(np.arange(len(targets)), k)
-    dist, idx = dist.ravel(), idx.ravel()
+    dist, idx = dist.reshape(n, k), idx.reshape(n, k)
     ok = idx < V
-    rows, dist, idx = rows[ok], dist[ok], idx[ok]
-    ok = np.einsum("ij,ij->i", normals[idx], targets.normals[rows]) > opts.normal_gate
-    tpart = targets.part[rows]
-    ppart = pm.patch_part[pm.patch[idx]]
-    own, near = allowed_parts(pm.part_adjacency)
-    table = np.where(targets.near_joint[rows], near[tpart, ppart], own[tpart, ppart])
-    ok &= (tpart < 0) | table
-    rows, dist, idx = rows[ok], dist[ok], idx[ok]
+    idx = np.where(ok, idx, 0)
+    ok &= np.einsum("nka,na->nk", normals[idx], targets.normals) > opts.normal_gate
     patch = pm.patch[idx]
-    # Neighbours come sorted by distance, so the first hit of each (target, patch) is v_ik.
-    _, first = np.unique(rows * pm.n_patches + patch, return_index=True)
-    rows, dist, idx, patch = rows[first], dist[first], idx[first], patch[first]
+    # [near_joint, target part, patch part]; part -1 (any patch) indexes the last row,
+    # and the (part < 0) term overrides it.
+    tables = np.stack(allowed_parts(pm.part_adjacency))
+    tpart = targets.part[:, None]
+    ok &= (tpart < 0) | tables[
+        targets.near_joint[:, None].astype(np.intp), tpart, pm.patch_part[patch]
+    ]
+    first = first_per_row(np.where(ok, patch, -1))
+    rows = np.nonzero(first)[0]
+    dist, idx, patch = dist[first], idx[first], patch[first]
     w = np.exp(-0.5 * (dist / sigma) ** 2)
-    total = np.bincount(rows, w, minlength=len(targets)) + opts.outlier_weight
+    total = np.bincount(rows, w, minlength=n) + opts.outlier_weight
     c = w / total[rows]
     keep = c > opts.min_weight
     return Assignments(rows[keep], patch[keep], idx[keep], c[keep])
 
 
+def candidate_count(sigma: float, mean_edge: float) -> int:
+    """Neighbours to examine per target: twice the vertices expected within 3 sigma.
+
+    A vertex stands for about ``0.87 e^2`` of surface (equilateral triangles of side
+    ``e``), so a disc of radius ``3 sigma`` holds ``pi 9 sigma^2 / (0.87 e^2)`` of them;
+    twice that covers the other side of thin limbs. At least 8.
+    """
+    expected = np.pi * 9.0 * sigma**2 / (0.87 * mean_edge**2)
+    return max(8, int(np.ceil(2.0 * expected)))
+
+
+def first_per_row(labels: np.ndarray) -> np.ndarray:
+    """Mask of the first occurrence of each non-negative label in each row.
+
+    The k-d tree returns a target's neighbours sorted by distance, so the first
+    neighbour of each patch in a row is that patch's nearest vertex ``v_ik``.
+
+    Parameters
+    ----------
+    labels : (n, k) int
+        -1 for entries to ignore.
+
+    Returns
+    -------
+    (n, k) bool
+    """
+    n, k = labels.shape
+    if k == 0:
+        return np.zeros((n, 0), dtype=bool)
+    order = np.argsort(labels, axis=1, kind="stable")
+    ordered = np.take_along_axis(labels, order, axis=1)
+    first_sorted = np.ones((n, k), dtype=bool)
+    first_sorted[:, 1:] = ordered[:, 1:] != ordered[:, :-1]
+    first_sorted &= ordered >= 0
+    out = np.zeros((n, k), dtype=bool)
+    np.put_along_axis(out, order, first_sorted, axis=1)
+    return out
+
+
 # --- M-step: normal equations ------------------------------------------------------------
 
 
-class BlockAssembler:
-    """Collects dense blocks of a sparse symmetric matrix, summed when converted.
+def group_sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """Sums of the rows of ``values`` grouped by ``index``.
 
-    Per-iteration dense ``(n, n)`` buffers cost more in page faults than the whole
-    solve on this kind of machine, so blocks go straight into COO triplets.
+    One sparse product instead of a bincount per column.
+
+    Parameters
+    ----------
+    index : (m,) int
+        Group of each row, ``0 <= index < n``.
+    values : (m, ...) float
+    n : int
+
+    Returns
+    -------
+    (n, ...) float
+    """
+    m = len(index)
+    flat = np.ascontiguousarray(values).reshape(m, -1)
+    S = sp.csr_matrix((np.ones(m), (index, np.arange(m))), shape=(n, m))
+    return np.asarray(S @ flat).reshape((n, *values.shape[1:]))
+
+
+@dataclass(frozen=True)
+class SystemLayout:
+    """The fixed sparsity pattern of the normal matrix and where every block entry lands.
+
+    The unknowns are per patch ``[w, dt]`` (patch k at ``6k``), then the joints
+    (joint j at ``6 Np + 3j``). The blocks, in the order :meth:`matrix` takes them: patch
+    diagonal ``(Np, 6, 6)``, pair ``(k, l)`` and ``(l, k)`` ``(P, 6, 6)`` each,
+    patch-joint ``(Np, 2, 6, 3)`` (joint ``a`` then ``b``) and its transpose
+    ``(Np, 2, 3, 6)``, and the dense joint block ``(45, 45)``. Building the CSC
+    structure once saves a sort of ~10^5 triplets per iteration.
+
+    Attributes
+    ----------
+    n : int
+        Unknowns.
+    indptr, indices : (n + 1,), (nnz,) int
+        CSC structure.
+    position : (L,) int
+        Index in the CSC data of each entry of the concatenated, raveled blocks.
     """
 
-    def __init__(self, n: int) -> None:
-        self.n = n
-        self.rows: list[np.ndarray] = []
-        self.cols: list[np.ndarray] = []
-        self.vals: list[np.ndarray] = []
+    n: int
+    indptr: np.ndarray
+    indices: np.ndarray
+    position: np.ndarray
 
-    def add(self, row0: np.ndarray, col0: np.ndarray, blocks: np.ndarray) -> None:
-        """Add ``(m, a, b)`` blocks whose top-left corners are at ``(row0[i], col0[i])``."""
-        m, a, b = blocks.shape
-        r = row0[:, None, None] + np.arange(a)[None, :, None]
-        c = col0[:, None, None] + np.arange(b)[None, None, :]
-        self.rows.append(np.broadcast_to(r, blocks.shape).ravel())
-        self.cols.append(np.broadcast_to(c, blocks.shape).ravel())
-        self.vals.append(np.ascontiguousarray(blocks).ravel())
-
-    def add_symmetric(self, row0: np.ndarray, col0: np.ndarray, blocks: np.ndarray) -> None:
-        """Add off-diagonal blocks and their transposes."""
-        self.add(row0, col0, blocks)
-        self.add(col0, row0, np.transpose(blocks, (0, 2, 1)))
-
-    def matrix(self):
-        """The summed matrix as ``scipy.sparse.csc_matrix``."""
-        import scipy.sparse as sp
-
-        if not self.vals:
-            return sp.csc_matrix((self.n, self.n))
-        return sp.coo_matrix(
-            (np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
-            shape=(self.n, self.n),
-        ).tocsc()
+    def matrix(self, blocks: list[np.ndarray]) -> sp.csc_matrix:
+        """Sum the blocks (in the documented order) into the ``(n, n)`` CSC matrix."""
+        values = np.concatenate([np.ravel(b) for b in blocks])
+        data = np.bincount(self.position, values, minlength=len(self.indices))
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
 
 
-def _add_vector(g: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
-    np.add.at(g, rows[:, None] + np.arange(values.shape[1])[None, :], values)
+def system_layout(
+    n_patches: int, pairs: np.ndarray, bone_a: np.ndarray, bone_b: np.ndarray
+) -> SystemLayout:
+    """The :class:`SystemLayout` of a patch model.
+
+    Parameters
+    ----------
+    n_patches : int
+    pairs : (P, 2) int
+        Neighbouring patches.
+    bone_a, bone_b : (Np,) int
+        Joints of each patch's bone.
+
+    Returns
+    -------
+    SystemLayout
+    """
+    Np = n_patches
+    n = 6 * Np + 3 * N_JOINTS
+    rows, cols = [], []
+
+    def blocks(r0: np.ndarray, c0: np.ndarray, a: int, b: int) -> None:
+        shape = (len(r0), a, b)
+        r = np.broadcast_to(r0[:, None, None] + np.arange(a)[None, :, None], shape)
+        c = np.broadcast_to(c0[:, None, None] + np.arange(b)[None, None, :], shape)
+        rows.append(r.ravel())
+        cols.append(c.ravel())
+
+    kp = 6 * np.arange(Np)
+    blocks(kp, kp, 6, 6)
+    blocks(6 * pairs[:, 0], 6 * pairs[:, 1], 6, 6)
+    blocks(6 * pairs[:, 1], 6 * pairs[:, 0], 6, 6)
+    joint_cols = (6 * Np + 3 * np.stack([bone_a, bone_b], axis=1)).ravel()
+    blocks(np.repeat(kp, 2), joint_cols, 6, 3)
+    blocks(joint_cols, np.repeat(kp, 2), 3, 6)
+    blocks(np.array([6 * Np]), np.array([6 * Np]), 3 * N_JOINTS, 3 * N_JOINTS)
+    key = np.concatenate(cols).astype(np.int64) * n + np.concatenate(rows)
+    unique, position = np.unique(key, return_inverse=True)
+    counts = np.bincount(unique // n, minlength=n)
+    indptr = np.concatenate([[0], np.cumsum(counts)])
+    return SystemLayout(n, indptr, unique % n, position)
 
 
 def _trace_eye(D: np.ndarray) -> np.ndarray:
     """``tr(D) I`` for a stack of 3x3 matrices."""
-    return np.trace(D, axis1=1, axis2=2)[:, None, None] * np.eye(3)
+    return np.trace(D, axis1=-2, axis2=-1)[..., None, None] * np.eye(3)
 
 
-def _patch_block(lin_rot: np.ndarray, rot_rot: np.ndarray, weight: np.ndarray) -> np.ndarray:
-    """6x6 blocks ``[[rot_rot, lin_rot], [lin_rot^T, weight I]]`` of one patch."""
-    m = len(weight)
-    out = np.zeros((m, 6, 6))
-    out[:, :3, :3] = rot_rot
-    out[:, :3, 3:] = lin_rot
-    out[:, 3:, :3] = np.transpose(lin_rot, (0, 2, 1))
-    out[:, 3:, 3:] = weight[:, None, None] * np.eye(3)
+def data_metric(normals: np.ndarray, tangential_weight: float) -> np.ndarray:
+    """Metric ``A = mu I + (1 - mu) m m^T`` of the data residuals, ``(n, 3, 3)``.
+
+    ``mu = 1`` is the paper's point-to-point distance; smaller values weigh the part of
+    a residual along the target normal ``m`` fully and its tangential part by ``mu``.
+    """
+    m = np.asarray(normals, dtype=np.float64)
+    mu = float(tangential_weight)
+    return mu * np.eye(3) + (1.0 - mu) * m[:, :, None] * m[:, None, :]
+
+
+_UPPER6 = np.triu_indices(6)
+_UPPER3 = np.triu_indices(3)
+
+
+def _symmetric(upper: np.ndarray, size: int) -> np.ndarray:
+    """Symmetric ``(n, size, size)`` matrices from their upper triangles ``(n, m)``."""
+    iu = np.triu_indices(size)
+    out = np.zeros((len(upper), size, size))
+    out[:, iu[0], iu[1]] = upper
+    out[:, iu[1], iu[0]] = upper
     return out
+
+
+def data_moments(
+    d: np.ndarray, r: np.ndarray, normals: np.ndarray, weight: np.ndarray, mu: float
+) -> np.ndarray:
+    """Per-assignment terms whose sums over a patch give its data block and gradient.
+
+    A residual ``r = x - y`` of the prediction ``x = R (v0 - c) + c + t`` has the
+    Jacobian ``J = [-[d]x | I]`` in the patch's ``[w, dt]`` (``d = x - c - t``), and
+    ``J^T A J = mu [[|d|^2 I - d d^T, [d]x], [-[d]x, I]] + (1 - mu) u u^T`` with
+    ``u = J^T m = [d x m, m]``: the sums of ``u u^T``, ``d d^T``, ``d`` and 1 suffice
+    (upper triangles only).
+
+    Parameters
+    ----------
+    d, r, normals : (n, 3) float
+        Rotated offsets and residuals (metres), target unit normals.
+    weight : (n,) float
+        Posteriors ``c``.
+    mu : float
+        Tangential weight of :func:`data_metric`.
+
+    Returns
+    -------
+    (n, 37) float
+        Columns: upper triangle of ``c (1 - mu) u u^T`` (21), of ``c mu d d^T`` (6),
+        ``c mu d`` (3), ``c mu`` (1), ``c J^T A r`` (6).
+    """
+    u = np.empty((len(d), 6))
+    u[:, 0] = d[:, 1] * normals[:, 2] - d[:, 2] * normals[:, 1]
+    u[:, 1] = d[:, 2] * normals[:, 0] - d[:, 0] * normals[:, 2]
+    u[:, 2] = d[:, 0] * normals[:, 1] - d[:, 1] * normals[:, 0]
+    u[:, 3:] = normals
+    along = np.einsum("na,na->n", normals, r)
+    dxr = np.empty_like(d)
+    dxr[:, 0] = d[:, 1] * r[:, 2] - d[:, 2] * r[:, 1]
+    dxr[:, 1] = d[:, 2] * r[:, 0] - d[:, 0] * r[:, 2]
+    dxr[:, 2] = d[:, 0] * r[:, 1] - d[:, 1] * r[:, 0]
+    cm = weight * mu
+    cp = weight * (1.0 - mu)
+    out = np.empty((len(d), 37))
+    out[:, :21] = cp[:, None] * u[:, _UPPER6[0]] * u[:, _UPPER6[1]]
+    out[:, 21:27] = cm[:, None] * d[:, _UPPER3[0]] * d[:, _UPPER3[1]]
+    out[:, 27:30] = cm[:, None] * d
+    out[:, 30] = cm
+    out[:, 31:34] = cm[:, None] * dxr + (cp * along)[:, None] * u[:, :3]
+    out[:, 34:37] = cm[:, None] * r + (cp * along)[:, None] * u[:, 3:]
+    return out
+
+
+def data_blocks_from_moments(sums: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Patch blocks ``(Np, 6, 6)`` and gradients ``(Np, 6)`` from summed moments."""
+    blocks = _symmetric(sums[:, :21], 6)
+    Mdd = _symmetric(sums[:, 21:27], 3)
+    Md, Mc = sums[:, 27:30], sums[:, 30]
+    S = skew(Md)
+    blocks[:, :3, :3] += _trace_eye(Mdd) - Mdd
+    blocks[:, :3, 3:] += S
+    blocks[:, 3:, :3] -= S
+    blocks[:, 3:, 3:] += Mc[:, None, None] * np.eye(3)
+    return blocks, sums[:, 31:37]
+
+
+def data_residuals(r: np.ndarray, normals: np.ndarray, mu: float) -> np.ndarray:
+    """``r^T A r`` (square metres) of residuals ``(n, 3)`` under :func:`data_metric`."""
+    along = np.einsum("na,na->n", r, normals) ** 2
+    return along + mu * (np.einsum("na,na->n", r, r) - along)
+
+
+def rigidity_blocks(pm: PatchModel, state: TrackState) -> tuple[np.ndarray, ...]:
+    """Gauss-Newton blocks of the rigidity term from the per-pair moments.
+
+    For pair (k, l) the residuals ``x_k(v) - x_l(v)`` over ``P_k u P_l`` with weights
+    ``w`` have, with ``D = R M R^T`` and ``a = R S``, the blocks below (the moments are
+    those of :func:`rigidity_moments`; the sums over vertices never need the vertices).
+
+    Returns
+    -------
+    Hkk, Hll, Hkl : (P, 6, 6) float
+        ``J_k^T J_k``, ``J_l^T J_l`` and ``J_k^T J_l`` (unnormalised).
+    gk, gl : (P, 6) float
+        ``J_k^T r`` and ``J_l^T r``.
+    e : (P,) float
+        Sum of the weighted squared residuals of each pair, square metres.
+    """
+    mo = pm.pair_moments
+    k, l_ = pm.pairs[:, 0], pm.pairs[:, 1]
+    Rk, Rl = state.R[k], state.R[l_]
+    RkT, RlT = np.transpose(Rk, (0, 2, 1)), np.transpose(Rl, (0, 2, 1))
+    ak = np.einsum("pab,pb->pa", Rk, mo["Sk"])
+    al = np.einsum("pab,pb->pa", Rl, mo["Sl"])
+    Dkk = Rk @ mo["Mkk"] @ RkT
+    Dll = Rl @ mo["Mll"] @ RlT
+    Dkl = Rk @ mo["Mkl"] @ RlT
+    W = mo["W"]
+    delta = (pm.centres[k] + state.t[k]) - (pm.centres[l_] + state.t[l_])
+    tr = np.trace
+    e = (
+        tr(Dkk, axis1=1, axis2=2)
+        + tr(Dll, axis1=1, axis2=2)
+        + W * np.einsum("pa,pa->p", delta, delta)
+        - 2 * tr(Dkl, axis1=1, axis2=2)
+        + 2 * np.einsum("pa,pa->p", ak - al, delta)
+    )
+    I3 = np.eye(3)
+    P = len(k)
+
+    def own_block(a: np.ndarray, D: np.ndarray) -> np.ndarray:
+        out = np.empty((P, 6, 6))
+        out[:, :3, :3] = _trace_eye(D) - D
+        out[:, :3, 3:] = skew(a)
+        out[:, 3:, :3] = -skew(a)
+        out[:, 3:, 3:] = W[:, None, None] * I3
+        return out
+
+    # Cross block J_k^T J_l (ALGORITHM.md): rot-rot -(tr(Dkl) I - Dkl^T).
+    Hkl = np.empty((P, 6, 6))
+    Hkl[:, :3, :3] = -(_trace_eye(Dkl) - np.transpose(Dkl, (0, 2, 1)))
+    Hkl[:, :3, 3:] = -skew(ak)
+    Hkl[:, 3:, :3] = skew(al)
+    Hkl[:, 3:, 3:] = -W[:, None, None] * I3
+    cross = axial(Dkl)
+    sum_r = ak - al + W[:, None] * delta
+    gk = np.concatenate([-cross + np.cross(ak, delta), sum_r], axis=1)
+    gl = -np.concatenate([-cross + np.cross(al, delta), sum_r], axis=1)
+    return own_block(ak, Dkk), own_block(al, Dll), Hkl, gk, gl, e
 
 
 def normal_equations(
@@ -615,96 +1040,66 @@ def normal_equations(
     assign: Assignments,
     opts: TrackOptions,
     bone_term: bool,
-) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+) -> tuple[sp.csc_matrix, np.ndarray, dict[str, float]]:
     """Gauss-Newton normal equations ``H delta = -g`` of the linearised energy.
 
     Unknowns: per patch ``[w (3), dt (3)]`` (patch k at ``6k``), then the 15 joints
-    (``6 Np + 3 j``). Each term is a weighted mean (see the module docstring).
+    (``6 Np + 3 j``). Each term is a weighted mean (see the module docstring); the
+    energy is ``sum_terms lambda * mean``, and ``H = J^T W J``, ``g = J^T W r`` with
+    the same weights (so ``E ~ E0 + 2 g^T delta + delta^T H delta``).
 
     Returns
     -------
-    H : (n, n) float
+    H : (n, n) scipy.sparse.csc_matrix
     g : (n,) float
         Gradient ``J^T W r``.
     energy : dict of str to float
-        Unweighted means ``data``, ``rigidity``, ``bone`` and the weighted ``total``.
+        Unweighted means ``data``, ``rigidity``, ``bone``, ``length`` (square metres)
+        and the weighted ``total``.
     """
     Np = pm.n_patches
-    n = 6 * Np + 3 * N_JOINTS
-    H = BlockAssembler(n)
-    g = np.zeros(n)
-    energy = {"data": 0.0, "rigidity": 0.0, "bone": 0.0}
-    I3 = np.eye(3)
+    nj = 3 * N_JOINTS
+    diag = np.zeros((Np, 6, 6))
+    pair = np.zeros((len(pm.pairs), 6, 6))
+    pj = np.zeros((Np, 2, 6, 3))
+    jj = np.zeros((N_JOINTS, 3, N_JOINTS, 3))
+    gp = np.zeros((Np, 6))
+    gj = np.zeros((N_JOINTS, 3))
+    energy = {"data": 0.0, "rigidity": 0.0, "bone": 0.0, "length": 0.0}
 
-    # Rigidity, from the per-pair moments.
-    mo = pm.pair_moments
-    k, l_ = pm.pairs[:, 0], pm.pairs[:, 1]
-    if len(k) and opts.lambda_r > 0:
-        Rk, Rl = state.R[k], state.R[l_]
-        ak = np.einsum("pab,pb->pa", Rk, mo["Sk"])
-        al = np.einsum("pab,pb->pa", Rl, mo["Sl"])
-        Dkk = Rk @ mo["Mkk"] @ np.transpose(Rk, (0, 2, 1))
-        Dll = Rl @ mo["Mll"] @ np.transpose(Rl, (0, 2, 1))
-        Dkl = Rk @ mo["Mkl"] @ np.transpose(Rl, (0, 2, 1))
-        W = mo["W"]
-        delta = (pm.centres[k] + state.t[k]) - (pm.centres[l_] + state.t[l_])
-        tr = np.trace
-        e_pairs = (
-            tr(Dkk, axis1=1, axis2=2)
-            + tr(Dll, axis1=1, axis2=2)
-            + W * np.einsum("pa,pa->p", delta, delta)
-            - 2 * tr(Dkl, axis1=1, axis2=2)
-            + 2 * np.einsum("pa,pa->p", ak - al, delta)
-        )
+    if len(pm.pairs) and opts.lambda_r > 0:
+        Hkk, Hll, Hkl, gk, gl, e = rigidity_blocks(pm, state)
+        W = pm.pair_moments["W"]
         scale = opts.lambda_r / W.sum()
-        energy["rigidity"] = float(e_pairs.sum() / W.sum())
-        Hkk = _patch_block(skew(ak), _trace_eye(Dkk) - Dkk, W)
-        Hll = _patch_block(skew(al), _trace_eye(Dll) - Dll, W)
-        # Cross block J_k^T J_l (see ALGORITHM.md): rot-rot -(tr(Dkl) I - Dkl^T).
-        Hkl = np.zeros((len(k), 6, 6))
-        Hkl[:, :3, :3] = -(_trace_eye(Dkl) - np.transpose(Dkl, (0, 2, 1)))
-        Hkl[:, :3, 3:] = -skew(ak)
-        Hkl[:, 3:, :3] = skew(al)
-        Hkl[:, 3:, 3:] = -W[:, None, None] * I3
-        H.add(6 * k, 6 * k, scale * Hkk)
-        H.add(6 * l_, 6 * l_, scale * Hll)
-        H.add_symmetric(6 * k, 6 * l_, scale * Hkl)
-        cross = axial(Dkl)
-        sum_r = ak - al + W[:, None] * delta
-        gk = np.concatenate([-cross + np.cross(ak, delta), sum_r], axis=1)
-        gl = -np.concatenate([-cross + np.cross(al, delta), sum_r], axis=1)
-        _add_vector(g, 6 * k, scale * gk)
-        _add_vector(g, 6 * l_, scale * gl)
+        energy["rigidity"] = float(e.sum() / W.sum())
+        ends = np.concatenate(pm.pairs.T)
+        diag += scale * group_sum(ends, np.concatenate([Hkk, Hll]), Np)
+        pair += scale * Hkl
+        gp += scale * group_sum(ends, np.concatenate([gk, gl]), Np)
 
-    # Data term.
     if len(assign) and opts.lambda_d > 0:
-        p = assign.patch
         c = assign.weight
-        x = patch_predictions(pm, state, assign.vertex, p)
-        d = x - pm.centres[p] - state.t[p]
+        positions = own_predictions(pm, state)[0]
+        x = positions[assign.vertex]
+        d = x - pm.centres[assign.patch] - state.t[assign.patch]
         r = x - targets.points[assign.target]
-        scale = opts.lambda_d / c.sum()
-        energy["data"] = float(np.sum(c * np.einsum("ia,ia->i", r, r)) / c.sum())
-        dd = np.einsum("ia,ib->iab", d, d)
-        blocks = _patch_block(
-            c[:, None, None] * skew(d),
-            c[:, None, None] * (np.einsum("ia,ia->i", d, d)[:, None, None] * I3 - dd),
-            c,
-        )
-        # Sum per patch before assembly: thousands of pairs share a few hundred blocks.
-        flat = blocks.reshape(len(p), 36)
-        per_patch = np.stack([np.bincount(p, flat[:, j], minlength=Np) for j in range(36)], 1)
-        H.add(6 * np.arange(Np), 6 * np.arange(Np), scale * per_patch.reshape(Np, 6, 6))
-        grad = np.concatenate([np.cross(d, r), r], axis=1) * c[:, None]
-        for j in range(6):
-            g[j : 6 * Np : 6] += scale * np.bincount(p, grad[:, j], minlength=Np)
+        m = targets.normals[assign.target]
+        mu = opts.tangential_weight
+        # r^T A r has 1 + 2 mu effective dimensions: rescaled to 3, the mean keeps the
+        # size of the paper's point-to-point term, and lambda_d its meaning.
+        norm = 3.0 / ((1.0 + 2.0 * mu) * c.sum())
+        scale = opts.lambda_d * norm
+        energy["data"] = float(norm * np.sum(c * data_residuals(r, m, mu)))
+        # Sum per patch first: thousands of assignments share a few hundred blocks.
+        sums = group_sum(assign.patch, data_moments(d, r, m, c, mu), Np)
+        blocks, grad = data_blocks_from_moments(sums)
+        diag += scale * blocks
+        gp += scale * grad
 
-    # Bone binding.
     if bone_term and opts.lambda_b > 0:
-        kap = pm.kappa
-        b = np.einsum("kab,kb->ka", state.R, pm.beta0)
+        kap, gam = pm.kappa, pm.gamma
         ja, jb = pm.bone_a, pm.bone_b
-        gam = pm.gamma
+        b = np.einsum("kab,kb->ka", state.R, pm.beta0)
         r = (
             b
             + pm.centres
@@ -712,42 +1107,66 @@ def normal_equations(
             - gam[:, None] * state.joints[ja]
             - (1 - gam)[:, None] * state.joints[jb]
         )
-        scale = opts.lambda_b / kap.sum()
+        w = opts.lambda_b * kap / kap.sum()
         energy["bone"] = float(np.sum(kap * np.einsum("ka,ka->k", r, r)) / kap.sum())
-        # J = [A | I | -gamma I | -(1 - gamma) I] with A = -[b]x.
-        A = -skew(b)
-        Jp = np.concatenate([A, np.broadcast_to(I3, A.shape)], axis=2)  # (Np, 3, 6)
-        kp = np.arange(Np)
-        w = scale * kap
+        # J = [-[b]x | I | -gamma I | -(1 - gamma) I] in [w, dt, J_a, J_b].
+        Jp = np.concatenate([-skew(b), np.broadcast_to(np.eye(3), (Np, 3, 3))], axis=2)
         JpT = np.transpose(Jp, (0, 2, 1))
-        H.add(6 * kp, 6 * kp, w[:, None, None] * (JpT @ Jp))
-        coef = {"a": -gam, "b": -(1 - gam)}
-        joint_of = {"a": ja, "b": jb}
-        for s1 in ("a", "b"):
-            col = 6 * Np + 3 * joint_of[s1]
-            blk = w[:, None, None] * JpT * coef[s1][:, None, None]  # (Np, 6, 3)
-            H.add_symmetric(6 * kp, col, blk)
-            for s2 in ("a", "b"):
-                col2 = 6 * Np + 3 * joint_of[s2]
-                jj = (w * coef[s1] * coef[s2])[:, None, None] * I3
-                H.add(col, col2, np.broadcast_to(jj, (Np, 3, 3)))
-            _add_vector(g, col, (w * coef[s1])[:, None] * r)
-        _add_vector(g, 6 * kp, w[:, None] * np.einsum("kia,ki->ka", Jp, r))
+        diag += w[:, None, None] * (JpT @ Jp)
+        gp += w[:, None] * np.einsum("kia,ki->ka", Jp, r)
+        coef = np.stack([-gam, -(1 - gam)], axis=1)  # (Np, 2)
+        pj += (w[:, None] * coef)[:, :, None, None] * JpT[:, None]
+        joint = np.stack([ja, jb], axis=1)
+        pairs_w = w[:, None, None] * coef[:, :, None] * coef[:, None, :]  # (Np, 2, 2)
+        cell = joint[:, :, None] * N_JOINTS + joint[:, None, :]
+        scalar = np.bincount(cell.ravel(), pairs_w.ravel(), minlength=N_JOINTS**2)
+        jj += scalar.reshape(N_JOINTS, 1, N_JOINTS, 1) * np.eye(3)[None, :, None, :]
+        pull = (w[:, None] * coef)[:, :, None] * r[:, None]  # (Np, 2, 3)
+        gj += group_sum(joint.ravel(), pull.reshape(-1, 3), N_JOINTS)
+
+    # Skeleton rigidity: each part carries its joint and its children's joints rigidly,
+    # so their distances keep their reference values.
+    if bone_term and opts.lambda_l > 0:
+        ei, ej = SKELETON_EDGES[:, 0], SKELETON_EDGES[:, 1]
+        dv = state.joints[ei] - state.joints[ej]
+        length = np.linalg.norm(dv, axis=1)
+        u = dv / np.maximum(length, 1e-12)[:, None]
+        r = length - pm.rest_edges
+        w = opts.lambda_l / len(ei)
+        energy["length"] = float(np.mean(r**2))
+        uu = w * u[:, :, None] * u[:, None, :]
+        np.add.at(jj, (ei, slice(None), ei), uu)
+        np.add.at(jj, (ej, slice(None), ej), uu)
+        np.add.at(jj, (ei, slice(None), ej), -uu)
+        np.add.at(jj, (ej, slice(None), ei), -uu)
+        np.add.at(gj, ei, w * r[:, None] * u)
+        np.add.at(gj, ej, -w * r[:, None] * u)
 
     energy["total"] = (
         opts.lambda_d * energy["data"]
         + opts.lambda_r * energy["rigidity"]
-        + (opts.lambda_b * energy["bone"] if bone_term else 0.0)
+        + (opts.lambda_b * energy["bone"] + opts.lambda_l * energy["length"] if bone_term else 0.0)
     )
-    return H.matrix(), g, energy
+    H = pm.layout.matrix(
+        [
+            diag,
+            pair,
+            np.transpose(pair, (0, 2, 1)),
+            pj,
+            np.transpose(pj, (0, 1, 3, 2)),
+            jj.reshape(nj, nj),
+        ]
+    )
+    return H, np.concatenate([gp.ravel(), gj.ravel()]), energy
 
 
 def solve_step(H, g: np.ndarray, damping: float) -> np.ndarray:
     """Solve the damped normal equations ``(H + mu diag(H) + eps I) delta = -g``.
 
-    ``H`` is sparse (the patch adjacency pattern plus the joint blocks); a sparse LU
-    with a fill-reducing ordering is much cheaper here than a dense Cholesky, whose
-    ``(n, n)`` buffers dominate at a few hundred patches.
+    ``H`` is sparse (the patch adjacency pattern plus the joint blocks) and symmetric
+    positive definite once damped, so SuperLU runs in symmetric mode (minimum degree
+    on ``H``'s own pattern, diagonal pivots): 3x faster than its default
+    column ordering with partial pivoting, and a dense Cholesky would be slower still.
 
     Parameters
     ----------
@@ -762,13 +1181,15 @@ def solve_step(H, g: np.ndarray, damping: float) -> np.ndarray:
     -------
     (n,) float
     """
-    import scipy.sparse as sp
     import scipy.sparse.linalg as spla
 
     diag = H.diagonal()
     eps = 1e-12 * max(float(diag.max(initial=0.0)), 1e-12)
     A = (H + sp.diags(damping * diag + eps)).tocsc()
-    return spla.splu(A, permc_spec="MMD_AT_PLUS_A").solve(-g)
+    lu = spla.splu(
+        A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+    )
+    return lu.solve(-g)
 
 
 def apply_step(state: TrackState, delta: np.ndarray) -> TrackState:
@@ -821,11 +1242,18 @@ def joints_from_patches(pm: PatchModel, state: TrackState, previous: np.ndarray)
     return np.linalg.lstsq(A, rhs, rcond=None)[0]
 
 
-def _sigma_after(pm: PatchModel, state: TrackState, targets: Targets, assign: Assignments) -> float:
-    """sigma from the weighted residuals of the current assignments (EM update)."""
-    x = patch_predictions(pm, state, assign.vertex, assign.patch)
-    d2 = np.sum((x - targets.points[assign.target]) ** 2, axis=1)
-    return float(np.sqrt(np.sum(assign.weight * d2) / (3.0 * assign.weight.sum())))
+def _sigma_after(
+    pm: PatchModel, state: TrackState, targets: Targets, assign: Assignments, mu: float = 1.0
+) -> float:
+    """sigma from the weighted residuals of the current assignments (EM update).
+
+    With the data metric of :func:`data_metric` a residual has ``1 + 2 mu`` effective
+    dimensions (3 for point-to-point).
+    """
+    x = own_predictions(pm, state)[0][assign.vertex]
+    r = x - targets.points[assign.target]
+    d2 = data_residuals(r, targets.normals[assign.target], mu)
+    return float(np.sqrt(np.sum(assign.weight * d2) / ((1.0 + 2.0 * mu) * assign.weight.sum())))
 
 
 def fit_frame(pm: PatchModel, targets: Targets, init: TrackState, opts: TrackOptions) -> FitResult:
@@ -847,12 +1275,13 @@ def fit_frame(pm: PatchModel, targets: Targets, init: TrackState, opts: TrackOpt
     start = time.perf_counter()
     bone_term = opts.method == "huang2013"
     e = pm.mean_edge
-    state = init.copy()
-    history: dict[str, list[float]] = {k: [] for k in ("data", "rigidity", "bone", "total")}
+    targets = usable_targets(targets)
+    history: dict[str, list[float]] = {k: [] for k in ENERGY_TERMS}
     history["sigma"] = []
     timings = {"e_step": 0.0, "assembly": 0.0, "solve": 0.0}
     if len(targets) == 0:
-        return _result(pm, init, history, 0, start, "no-targets", timings)
+        return _result(pm, init.without_prior(), history, 0, start, "no-targets", timings)
+    state = predict_state(pm, init, opts.velocity)
     sigma = opts.sigma_init * e
     iterations = 0
     for it in range(opts.max_iterations):
@@ -860,6 +1289,10 @@ def fit_frame(pm: PatchModel, targets: Targets, init: TrackState, opts: TrackOpt
         stiff = max(opts.stiffness_start * opts.stiffness_decay**it, 1.0)
         it_opts = replace(opts, lambda_r=opts.lambda_r * stiff) if stiff > 1.0 else opts
         assign = e_step(pm, state, targets, sigma, opts)
+        if it == 0 and len(assign) == 0 and init.prior is not None:
+            # The extrapolated start sees no target: fall back to the previous fit.
+            state = init.without_prior().copy()
+            assign = e_step(pm, state, targets, sigma, opts)
         t1 = time.perf_counter()
         timings["e_step"] += t1 - t0
         if len(assign) == 0:
@@ -873,22 +1306,41 @@ def fit_frame(pm: PatchModel, targets: Targets, init: TrackState, opts: TrackOpt
         previous_t = state.t
         state = apply_step(state, delta)
         iterations += 1
-        for key in ("data", "rigidity", "bone", "total"):
+        for key in ENERGY_TERMS:
             history[key].append(energy[key])
         history["sigma"].append(sigma)
         sigma = max(
-            _sigma_after(pm, state, targets, assign), opts.sigma_min * e, opts.sigma_decay * sigma
+            _sigma_after(pm, state, targets, assign, opts.tangential_weight),
+            opts.sigma_min * e,
+            opts.sigma_decay * sigma,
         )
         if not np.all(np.isfinite(state.t)):
             break
         if stiff <= 1.0 and np.abs(state.t - previous_t).max() < opts.convergence * e:
             break
     if iterations == 0:
-        return _result(pm, init, history, 0, start, "no-targets", timings)
+        return _result(pm, init.without_prior(), history, 0, start, "no-targets", timings)
     if not bone_term:
         state.joints = joints_from_patches(pm, state, init.joints)
-    status = "ok" if is_plausible(init, state, opts) else "diverged"
+    total = np.asarray(history["total"])
+    exploded = not np.all(np.isfinite(total)) or total[-1] > opts.energy_jump * total[0]
+    status = "ok" if is_plausible(init, state, opts) and not exploded else "diverged"
+    state.prior = init.without_prior() if status == "ok" else None
     return _result(pm, state, history, iterations, start, status, timings)
+
+
+def usable_targets(targets: Targets) -> Targets:
+    """The targets with finite coordinates and a finite, non-zero normal (renormalised)."""
+    norm = np.linalg.norm(targets.normals, axis=1)
+    ok = np.all(np.isfinite(targets.points), axis=1) & np.isfinite(norm) & (norm > 1e-12)
+    if np.all(ok) and np.allclose(norm, 1.0):
+        return targets
+    return Targets(
+        targets.points[ok],
+        targets.normals[ok] / norm[ok, None],
+        targets.part[ok],
+        targets.near_joint[ok],
+    )
 
 
 def is_plausible(before: TrackState, after: TrackState, opts: TrackOptions) -> bool:
@@ -926,6 +1378,7 @@ def conservative(opts: TrackOptions) -> TrackOptions:
         lambda_r=4.0 * opts.lambda_r,
         damping=max(10.0 * opts.damping, 1e-2),
         sigma_init=0.5 * opts.sigma_init,
+        velocity=0.0,
         retry=False,
     )
 
@@ -945,8 +1398,19 @@ def track_frame(
         second = fit_frame(pm, targets, init, conservative(opts))
         if second.status == "ok":
             second.status = "retried"
+            second.seconds += result.seconds
+            second.iterations += result.iterations
             return second
-    kept = _result(pm, init, {k: list(v) for k, v in result.energy.items()}, 0, 0.0, "diverged", {})
-    kept.iterations = result.iterations
-    kept.seconds = result.seconds
+    kept = _result(
+        pm,
+        init.without_prior(),
+        {k: list(v) for k, v in result.energy.items()},
+        0,
+        0.0,
+        "diverged",
+        {},
+    )
+    kept.iterations = result.iterations + (second.iterations if opts.retry else 0)
+    kept.seconds = result.seconds + (second.seconds if opts.retry else 0.0)
+    kept.timings = dict(result.timings)
     return kept

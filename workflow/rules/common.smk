@@ -163,6 +163,9 @@ def track_inputs(wildcards):
     if prev is None:
         return inputs
     inputs["previous"] = prev
+    before = frame_before(ds, frame, 2)
+    if before is not None:
+        inputs["before_previous"] = fit_path(ds, before)
     if track_params(wildcards)["method"] == "huang2013":
         inputs["targets"] = f"results/{ds}/targets/{frame}.npz"
     else:

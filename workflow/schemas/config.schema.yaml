@@ -65,6 +65,8 @@ $defs:
       lambda_d: {type: number, minimum: 0}
       lambda_r: {type: number, minimum: 0}
       lambda_b: {type: number, minimum: 0}
+      lambda_l: {type: number, minimum: 0}
+      tangential_weight: {type: number, minimum: 0, maximum: 1}
       max_iterations: {type: integer, minimum: 1}
       convergence: {type: number, exclusiveMinimum: 0}
       sigma_init: {type: number, exclusiveMinimum: 0}
@@ -79,6 +81,8 @@ $defs:
       stiffness_start: {type: number, minimum: 1}
       stiffness_decay: {type: number, exclusiveMinimum: 0, maximum: 1}
       sigma_decay: {type: number, minimum: 0, maximum: 1}
+      velocity: {type: number, minimum: 0}
+      energy_jump: {type: number, exclusiveMinimum: 0}
   synth:
     type: object
     additionalProperties: false
@@ -188,20 +192,24 @@ properties:
     description: tracking
     default:
       method: huang2013
-      lambda_d: 10.0
+      lambda_d: 2.0
       lambda_r: 1.0
-      lambda_b: 1.0
+      lambda_b: 10.0
+      lambda_l: 100.0
+      tangential_weight: 0.1
       max_iterations: 30
       convergence: 0.07
       sigma_init: 4.0
-      sigma_min: 0.5
+      sigma_min: 0.3
+      sigma_decay: 0.0
       outlier_weight: 0.01
       normal_gate: 0.5
       min_weight: 0.0001
-      neighbours: 32
+      neighbours: 16
       damping: 0.001
-      bone_jump: 0.2
-      retry: true
-      stiffness_start: 1.0
+      stiffness_start: 16.0
       stiffness_decay: 0.5
-      sigma_decay: 0.0
+      velocity: 1.0
+      bone_jump: 0.2
+      energy_jump: 10.0
+      retry: true

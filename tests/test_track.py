@@ -1,0 +1,316 @@
+"""Tracking: rigid recovery from a visual hull, sequence accuracy, the normal equations
+against an independent least-squares solve, and failure handling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from perfcap import track as tr
+from perfcap.body import load_body
+from perfcap.config import section_defaults
+from perfcap.dataset import open_dataset
+from perfcap.evaluate import bone_lengths_by_part, joint_error, overlap_errors, surface_error
+from perfcap.hull import carve_hull, vertex_normals
+from perfcap.io import read_mesh
+from perfcap.model import build_model
+from perfcap.motion import axis_angle_matrix
+from perfcap.partition import partition_frame
+from perfcap.pipeline import track_sequence
+from perfcap.render import render_silhouette
+from perfcap.skeleton import parts_from_weights
+from perfcap.synth import make_rig, write_synthetic_dataset
+
+
+@pytest.fixture(scope="module")
+def body():
+    """The built-in body: full resolution (filmed) and the tracking decimation."""
+    return load_body("average", "full"), load_body("average", "track")
+
+
+@pytest.fixture(scope="module")
+def model(body):
+    """Tracking model of the built-in body with the default 200 patches."""
+    _, track = body
+    return build_model(track.vertices, track.faces, track.joints, parts_from_weights(track.weights))
+
+
+def targets_of(model, points, normals, motion=None):
+    """Partitioned, kept targets of hull points against the reference model.
+
+    ``motion`` (metres) is the partition's allowance for the motion since the
+    reference: its phantom criterion drops points farther than that from the model.
+    """
+    out = partition_frame(
+        points, normals, model.vertices, model.labels, mean_edge=model.mean_edge, motion=motion
+    )
+    keep = out["keep"]
+    return tr.Targets(
+        out["points"][keep].astype(np.float64),
+        out["normals"][keep].astype(np.float64),
+        out["part"][keep].astype(np.int64),
+        out["group"][keep] == 1,
+    )
+
+
+# --- a known rigid motion ---------------------------------------------------------------
+
+
+def test_rigid_motion_is_recovered_from_a_visual_hull(body, model):
+    """4 degrees about an oblique axis plus (2, -3, 1) cm, seen by 8 views at 640x480."""
+    full, _ = body
+    centre = full.joints[0]
+    R = axis_angle_matrix(np.array([1.0, 2.0, 3.0]) / np.sqrt(14.0), np.deg2rad(4.0))
+    t = np.array([0.02, -0.03, 0.01])
+
+    def move(x):
+        return (x - centre) @ R.T + centre + t
+
+    moved = move(full.vertices)
+    cameras = make_rig("ring", 8, 3.5, [1.0, 2.2], 640, 480, np.vstack([full.vertices, moved]))
+    masks = [render_silhouette(c, moved, full.faces) for c in cameras]
+    hull = carve_hull(cameras, masks, voxel_size=0.01)
+    pm = tr.patch_model(model)
+    fit = tr.track_frame(
+        pm,
+        # The partition must allow for the motion (at most 7 cm here), or it drops the
+        # moved surface as phantom volume and biases the fit to the reference.
+        targets_of(model, hull.vertices, hull.normals, motion=0.08),
+        tr.rest_state(pm, model.joints),
+        tr.TrackOptions(),
+    )
+    assert fit.status == "ok"
+    error = np.linalg.norm(fit.state.joints - move(model.joints), axis=1)
+    assert error.max() < 0.01, error
+    # The surface moved with the joints: its vertices land on the moved reference.
+    assert np.mean(np.linalg.norm(fit.vertices - move(model.vertices), axis=1)) < 0.01
+
+
+# --- a short sequence --------------------------------------------------------------------
+
+
+def test_tracked_sequence_meets_the_accuracy_bars(tmp_path):
+    """5 tracked frames of jumping jacks, 8 views at 640x480: the issue's bars."""
+    params = section_defaults("synth")
+    params.update(motion="jumping_jacks", frames=6, width=640, height=480)
+    write_synthetic_dataset(tmp_path / "jj", params, name="jj")
+    ds = open_dataset(tmp_path / "jj")
+    _, truth = ds.groundtruth_joints()
+    reference = ds.model()
+    joints, errors, surface, overlap = [reference.joints], [], [], []
+    for out in track_sequence(ds):
+        fit = out.fit
+        assert fit.status == "ok"
+        joints.append(fit.state.joints)
+        errors.append(joint_error(fit.state.joints, truth[out.frame]))
+        tv, tf, _ = read_mesh(ds.groundtruth_mesh_path(out.frame))
+        surface.append(surface_error(fit.vertices, tv, tf)[0])
+        masks = [ds.silhouette(c.name, out.frame) for c in ds.cameras]
+        overlap.append(np.nanmean(overlap_errors(ds.cameras, fit.vertices, reference.faces, masks)))
+    assert len(errors) == 5
+    assert np.mean(errors) < 0.030
+    assert np.mean(surface) < 0.010
+    assert np.mean(overlap) < 3.0
+    bone_sd = [np.std(v) for v in bone_lengths_by_part(np.array(joints)).values()]
+    assert max(bone_sd) < 0.01
+
+
+# --- the normal equations against an independent least-squares solve ---------------------
+
+
+def coarse_body(cell: float = 0.03):
+    """The tracking body clustered on a ``cell`` grid (per part), ~1900 vertices.
+
+    Small enough for a dense Jacobian of every residual sample; vertices of different
+    parts never merge, so every bone keeps its patches.
+    """
+    track = load_body("average", "track")
+    labels = parts_from_weights(track.weights)
+    key = np.column_stack([np.floor(track.vertices / cell).astype(np.int64), labels])
+    _, first, cluster = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    cluster = cluster.ravel()
+    counts = np.bincount(cluster)
+    vertices = np.stack(
+        [np.bincount(cluster, track.vertices[:, j]) / counts for j in range(3)], axis=1
+    )
+    faces = cluster[track.faces]
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2])]
+    faces = faces[faces[:, 0] != faces[:, 2]]
+    _, unique = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+    return vertices, faces[np.sort(unique)], track.joints, labels[first]
+
+
+def stacked_residuals(pm, model, targets, assign, opts):
+    """Every weighted residual of the energy, sample by sample, as a function of a state.
+
+    Rigidity: per neighbour pair (k, l) and vertex v of P_k u P_l, ``sqrt(w) (x_k(v) -
+    x_l(v))`` with ``w = alpha_vk + alpha_vl``; data: per assignment ``sqrt(c) A^(1/2)
+    (x_k(v) - y)``; bone: per patch ``sqrt(kappa) (R beta0 + c + t - gamma J_a - (1 -
+    gamma) J_b)``; skeleton: per joint pair ``|J_i - J_j| - L_ij``. Each term is scaled
+    by ``sqrt(lambda / sum of its weights)`` as documented in track.py (the data term
+    also by ``3 / (1 + 2 mu)``).
+    """
+    v0, c0 = pm.vertices, pm.centres
+    k, l_ = pm.pairs[:, 0], pm.pairs[:, 1]
+    member = (pm.patch[None, :] == k[:, None]) | (pm.patch[None, :] == l_[:, None])
+    pair, vert = np.nonzero(member)
+    alpha = model.blend_weights.toarray()
+    w = alpha[vert, k[pair]] + alpha[vert, l_[pair]]
+    rig_scale = np.sqrt(opts.lambda_r * w / w.sum())[:, None]
+    mu = opts.tangential_weight
+    m = targets.normals[assign.target]
+    half = np.sqrt(mu) * np.eye(3) + (1 - np.sqrt(mu)) * m[:, :, None] * m[:, None, :]
+    data_scale = np.sqrt(
+        opts.lambda_d * 3.0 / ((1 + 2 * mu) * assign.weight.sum()) * assign.weight
+    )[:, None]
+    y = targets.points[assign.target]
+    gam = pm.gamma[:, None]
+    bone_scale = np.sqrt(opts.lambda_b * pm.kappa / pm.kappa.sum())[:, None]
+    edges = tr.SKELETON_EDGES
+
+    def residuals(state):
+        R, t, J = state.R, state.t, state.joints
+
+        def predict(patch, vertex):
+            d = np.einsum("nab,nb->na", R[patch], v0[vertex] - c0[patch])
+            return d + c0[patch] + t[patch]
+
+        rig = rig_scale * (predict(k[pair], vert) - predict(l_[pair], vert))
+        r = predict(assign.patch, assign.vertex) - y
+        data = data_scale * np.einsum("nab,nb->na", half, r)
+        foot = np.einsum("kab,kb->ka", R, pm.beta0) + c0 + t
+        bone = bone_scale * (foot - gam * J[pm.bone_a] - (1 - gam) * J[pm.bone_b])
+        length = np.linalg.norm(J[edges[:, 0]] - J[edges[:, 1]], axis=1)
+        skeleton = np.sqrt(opts.lambda_l / len(edges)) * (length - pm.rest_edges)
+        return np.concatenate([rig.ravel(), data.ravel(), bone.ravel(), skeleton])
+
+    return residuals
+
+
+def test_normal_equations_match_least_squares(body):
+    """solve_step(H, g, 0) is the least-squares solution of the linearised residuals."""
+    full, _ = body
+    model = build_model(*coarse_body(), n_patches=50)
+    pm = tr.patch_model(model)
+    assert len(set(zip(pm.bone_a.tolist(), pm.bone_b.tolist(), strict=True))) >= 12
+    opts = tr.TrackOptions(lambda_l=10.0, tangential_weight=0.2)
+    rng = np.random.default_rng(3)
+    state = tr.apply_step(
+        tr.rest_state(pm, model.joints), 0.01 * rng.standard_normal(6 * pm.n_patches + 45)
+    )
+    index = rng.choice(len(full.vertices), 600, replace=False)
+    normals = vertex_normals(full.vertices, full.faces)
+    targets = targets_of(model, full.vertices[index] + 0.005, normals[index])
+    assign = tr.e_step(pm, state, targets, 2 * pm.mean_edge, opts)
+    assert len(assign) > 300
+
+    H, g, energy = tr.normal_equations(pm, state, targets, assign, opts, bone_term=True)
+    n = H.shape[0]
+    residuals = stacked_residuals(pm, model, targets, assign, opts)
+    r0 = residuals(state)
+    assert np.isclose(r0 @ r0, energy["total"], rtol=1e-9)
+    # Central differences in the solver's parametrisation (left rotation update).
+    h = 1e-6
+    J = np.empty((len(r0), n))
+    for i in range(n):
+        step = np.zeros(n)
+        step[i] = h
+        J[:, i] = residuals(tr.apply_step(state, step)) - residuals(tr.apply_step(state, -step))
+        J[:, i] /= 2 * h
+    JtJ = J.T @ J
+    assert np.linalg.matrix_rank(JtJ) == n
+    # The normal equations are J^T J and J^T r of these residuals ...
+    np.testing.assert_allclose(H.toarray(), JtJ, atol=1e-6 * np.abs(JtJ).max())
+    np.testing.assert_allclose(g, J.T @ r0, atol=1e-6 * np.abs(g).max())
+    # ... and their solution is that of the linearised least-squares problem.
+    solution = least_squares(
+        lambda d: r0 + J @ d, np.zeros(n), jac=lambda d: J, method="lm", xtol=1e-15, ftol=1e-15
+    )
+    delta = tr.solve_step(H, g, damping=0.0)
+    np.testing.assert_allclose(delta, solution.x, atol=1e-6 * np.abs(solution.x).max())
+
+
+# --- failure handling ----------------------------------------------------------------------
+
+
+def test_empty_targets_keep_the_previous_fit(model):
+    pm = tr.patch_model(model)
+    init = tr.rest_state(pm, model.joints)
+    empty = tr.unrestricted_targets(np.zeros((0, 3)), np.zeros((0, 3)))
+    for method in ("huang2013", "cagniart2010"):
+        fit = tr.track_frame(pm, empty, init, tr.TrackOptions(method=method))
+        assert fit.status == "no-targets"
+        assert fit.iterations == 0
+        np.testing.assert_array_equal(fit.state.joints, init.joints)
+        np.testing.assert_allclose(fit.vertices, model.vertices, atol=1e-12)
+
+
+def test_tiny_or_broken_targets_do_not_crash(model):
+    pm = tr.patch_model(model)
+    init = tr.rest_state(pm, model.joints)
+    normals = vertex_normals(model.vertices, model.faces)
+    few = tr.unrestricted_targets(model.vertices[:3], normals[:3])
+    fit = tr.track_frame(pm, few, init, tr.TrackOptions())
+    assert fit.status in tr.STATUSES
+    assert np.all(np.isfinite(fit.vertices))
+    nan = tr.unrestricted_targets(np.full((4, 3), np.nan), np.ones((4, 3)))
+    assert tr.track_frame(pm, nan, init, tr.TrackOptions()).status == "no-targets"
+    far = tr.unrestricted_targets(model.vertices[:50] + 10.0, np.tile([0.0, 0.0, 1.0], (50, 1)))
+    assert tr.track_frame(pm, far, init, tr.TrackOptions()).status == "no-targets"
+
+
+def test_plausibility_checks():
+    joints = load_body("average", "track").joints
+    opts = tr.TrackOptions()
+    before = tr.TrackState(np.eye(3)[None], np.zeros((1, 3)), joints)
+    stretched = joints.copy()
+    stretched[5] = joints[4] + 1.25 * (joints[5] - joints[4])  # forearm +25%
+    assert not tr.is_plausible(before, tr.TrackState(before.R, before.t, stretched), opts)
+    stretched[5] = joints[4] + 1.1 * (joints[5] - joints[4])
+    assert tr.is_plausible(before, tr.TrackState(before.R, before.t, stretched), opts)
+    broken = tr.TrackState(before.R, np.full((1, 3), np.nan), joints)
+    assert not tr.is_plausible(before, broken, opts)
+
+
+def test_divergence_is_flagged_and_the_previous_fit_kept(body, model):
+    """Targets on a surface 1.6x larger: the read-out bones would grow by 60%."""
+    full, _ = body
+    centre = full.vertices.mean(axis=0)
+    grown = (full.vertices - centre) * 1.6 + centre
+    targets = tr.unrestricted_targets(grown, vertex_normals(grown, full.faces))
+    pm = tr.patch_model(model)
+    init = tr.rest_state(pm, model.joints)
+    fit = tr.track_frame(pm, targets, init, tr.TrackOptions(method="cagniart2010"))
+    assert fit.status == "diverged"
+    assert fit.iterations > 0
+    np.testing.assert_array_equal(fit.state.joints, init.joints)
+    np.testing.assert_allclose(fit.vertices, model.vertices, atol=1e-12)
+
+
+def test_a_diverged_fit_is_retried_conservatively(model, monkeypatch):
+    """The first attempt is judged implausible; the conservative retry is kept."""
+    pm = tr.patch_model(model)
+    init = tr.rest_state(pm, model.joints)
+    targets = tr.unrestricted_targets(
+        model.vertices + [0.0, 0.0, 0.01], vertex_normals(model.vertices, model.faces)
+    )
+    calls = []
+    real = tr.is_plausible
+
+    def first_fails(before, after, opts):
+        calls.append(opts)
+        return len(calls) > 1 and real(before, after, opts)
+
+    monkeypatch.setattr(tr, "is_plausible", first_fails)
+    opts = tr.TrackOptions(method="cagniart2010")
+    fit = tr.track_frame(pm, targets, init, opts)
+    assert fit.status == "retried"
+    assert len(calls) == 2
+    assert calls[1].lambda_r > opts.lambda_r and calls[1].velocity == 0.0
+    assert abs(np.mean(fit.vertices[:, 2] - model.vertices[:, 2]) - 0.01) < 0.003
+    # Without retry the frame stays diverged and keeps the previous fit.
+    calls.clear()
+    fit = tr.track_frame(pm, targets, init, tr.TrackOptions(method="cagniart2010", retry=False))
+    assert fit.status == "diverged"
+    np.testing.assert_array_equal(fit.state.joints, init.joints)

@@ -88,6 +88,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from perfcap.body import forward_kinematics, skin
+from perfcap.rotations import exp_so3, skew
 from perfcap.skeleton import N_JOINTS, PARENTS, PART_JOINTS
 
 N_UNKNOWNS = 3 + 3 * N_JOINTS
@@ -185,27 +186,6 @@ class ArticulatedFit:
 # --- geometry helpers ----------------------------------------------------------------
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices ``[v]x`` of ``(..., 3)`` vectors, ``(..., 3, 3)``."""
-    out = np.zeros((*v.shape[:-1], 3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
-
-
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rotations ``exp([w]x)`` of ``(n, 3)`` angle-axis vectors (Rodrigues), ``(n, 3, 3)``."""
-    theta = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = _skew(w)
-    small = theta < 1e-8
-    safe = np.where(small, 1.0, theta)
-    # Taylor branches keep exp exact to rounding near zero, where the FD test probes it.
-    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
-    return np.eye(3) + a * K + b * (K @ K)
-
-
 def _subtree_matrix() -> np.ndarray:
     """``A[j, i] = 1`` when joint ``i`` is ``j`` or one of its descendants, (15, 15)."""
     A = np.eye(N_JOINTS)
@@ -289,7 +269,7 @@ def apply_update(
     """
     delta = np.asarray(delta, dtype=np.float64)
     _, glob = forward_kinematics(rest_joints, state.local_rotations, state.root_translation)
-    R = _exp_so3(delta[3:].reshape(N_JOINTS, 3))
+    R = exp_so3(delta[3:].reshape(N_JOINTS, 3))
     # Parent frame of each joint at the linearisation point (identity above the root).
     parent = np.where(PARENTS[:, None, None] >= 0, glob[np.maximum(PARENTS, 0)], np.eye(3))
     local = np.swapaxes(parent, 1, 2) @ R @ parent @ state.local_rotations
@@ -331,7 +311,7 @@ def articulated_jacobian_from_levers(d: np.ndarray) -> np.ndarray:
     J = np.empty((len(d), 3, N_UNKNOWNS))
     J[:, :, :3] = np.eye(3)
     # w x d = -[d]x w: each joint's block is minus the skew matrix of its lever arm.
-    J[:, :, 3:] = (-_skew(d)).transpose(0, 2, 1, 3).reshape(len(d), 3, 3 * N_JOINTS)
+    J[:, :, 3:] = (-skew(d)).transpose(0, 2, 1, 3).reshape(len(d), 3, 3 * N_JOINTS)
     return J
 
 

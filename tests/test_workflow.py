@@ -14,18 +14,17 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 
 
+def snakemake_command(workdir: Path, *args: str, cores: int = 2) -> list[str]:
+    """The command line users type, pointed at a scratch folder and its config."""
+    snakefile = str(REPO / "workflow" / "Snakefile")
+    cmd = [sys.executable, "-m", "snakemake", "-s", snakefile, "-d", str(workdir)]
+    return [*cmd, "--cores", str(cores), "--configfile", str(workdir / "config.yaml"), *args]
+
+
 def snakemake(workdir: Path, *args: str) -> subprocess.CompletedProcess:
-    cmd = [
-        sys.executable,
-        "-m",
-        "snakemake",
-        "-s",
-        str(REPO / "workflow" / "Snakefile"),
-        "-d",
-        str(workdir),
-    ]
-    cmd += ["--cores", "2", "--configfile", str(workdir / "config.yaml"), *args]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        snakemake_command(workdir, *args), capture_output=True, text=True, timeout=600
+    )
 
 
 def write_config(workdir: Path, config: dict) -> None:
@@ -126,18 +125,11 @@ def test_interrupted_run_resumes(tmp_path: Path):
     import time
 
     write_config(tmp_path, SMALL)
-    cmd = [
-        sys.executable,
-        "-m",
-        "snakemake",
-        "-s",
-        str(REPO / "workflow" / "Snakefile"),
-        "-d",
-        str(tmp_path),
-    ]
-    cmd += ["--cores", "1", "--configfile", str(tmp_path / "config.yaml")]
     proc = subprocess.Popen(
-        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        snakemake_command(tmp_path, cores=1),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
     )
     fits = tmp_path / "results" / "small" / "fit"
     deadline = time.monotonic() + 300

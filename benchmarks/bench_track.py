@@ -162,6 +162,53 @@ def drift_check(root: Path, args, overrides, frames: int = 100) -> None:
     print(f"last 10 / first 10 = {j[-10:].mean() / j[:10].mean():.2f} (bar: 1.5)", flush=True)
 
 
+def timed_sequence(ds, overrides: dict, repeat: int) -> dict:
+    """Track a dataset (huang2013) and time every frame's track stage ``repeat`` times.
+
+    Other processes share the machine, so each frame keeps its fastest run (same
+    inputs, same result): the minimum is the cost of the work itself.
+    """
+    from perfcap import track as tr
+    from perfcap.model import model_from_dataset
+
+    _, truth = ds.groundtruth_joints()
+    pm = tr.patch_model(model_from_dataset(ds, **overrides["model"]))
+    opts = tr.TrackOptions(**overrides["track"])
+    state = None
+    secs, parts, iters, targets, jerr = [], [], [], [], []
+    for out in track_sequence(
+        ds,
+        model_options=overrides["model"] or None,
+        partition_options=overrides["partition"] or None,
+        track_options=overrides["track"],
+    ):
+        if state is None:
+            state = tr.rest_state(pm, ds.model().joints)
+        t = out.targets
+        keep = t["keep"]
+        tg = tr.Targets(
+            t["points"][keep].astype(np.float64),
+            t["normals"][keep].astype(np.float64),
+            t["part"][keep].astype(np.int64),
+            t["group"][keep] == 1,
+        )
+        runs = [tr.track_frame(pm, tg, state, opts) for _ in range(repeat)]
+        best = min(runs, key=lambda r: r.seconds)
+        secs.append(best.seconds)
+        parts.append([best.timings.get(k, 0.0) for k in ("e_step", "assembly", "solve")])
+        iters.append(best.iterations)
+        targets.append(len(tg))
+        jerr.append(joint_error(out.fit.state.joints, truth[out.frame]))
+        state = out.fit.state
+    return {
+        "secs": float(np.median(secs)),
+        "parts": np.median(np.array(parts), axis=0),
+        "iters": float(np.mean(iters)),
+        "targets": float(np.median(targets)),
+        "joint": float(np.mean(jerr)),
+    }
+
+
 def sweep(root: Path, args, overrides, key: str, values: list) -> None:
     """Track-stage time against a model or partition parameter."""
     path = make_dataset(
@@ -175,19 +222,19 @@ def sweep(root: Path, args, overrides, key: str, values: list) -> None:
     )
     ds = open_dataset(path)
     section, _, name = key.partition(".")
-    print(f"\ntrack-stage time against {key} ({path.name}, huang2013)")
+    print(f"\ntrack-stage time against {key} ({path.name}, huang2013, best of {args.repeat})")
     print(
         f"{key:>26}{'targets':>9}{'s/frame':>9}{'e-step':>8}{'assem':>7}{'solve':>7}"
-        f"{'iters':>6}{'joint mm':>9}"
+        f"{'iters':>6}{'s/iter':>8}{'joint mm':>9}"
     )
     for value in values:
         o = {s: dict(v) for s, v in overrides.items()}
         o[section][name] = value
-        m = evaluate_sequence(ds, "huang2013", o, overlap=False)
+        m = timed_sequence(ds, o, args.repeat)
         br = m["parts"]
         print(
             f"{value!s:>26}{m['targets']:9.0f}{m['secs']:9.3f}{br[0]:8.3f}{br[1]:7.3f}"
-            f"{br[2]:7.3f}{m['iters']:6.1f}{1000 * m['joint']:9.1f}",
+            f"{br[2]:7.3f}{m['iters']:6.1f}{m['secs'] / m['iters']:8.4f}{1000 * m['joint']:9.1f}",
             flush=True,
         )
 
@@ -209,6 +256,7 @@ def main() -> None:
     parser.add_argument("--suite", choices=["issue"], help="run the issue's tables")
     parser.add_argument("--sweep-patches", help="comma-separated model.n_patches values")
     parser.add_argument("--sweep-targets", help="comma-separated partition.keep_fraction values")
+    parser.add_argument("--repeat", type=int, default=3, help="timed runs per frame in sweeps")
     args = parser.parse_args()
     overrides: dict[str, dict] = {"track": {}, "partition": {}, "hull": {}, "model": {}}
     for item in args.set:

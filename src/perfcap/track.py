@@ -35,13 +35,16 @@ noisy views; numbers are mean joint errors over 14 joints, 20-30 frames):
   with the true surface as targets 13.5 -> 5.6 mm, from the hull 24 -> 13 mm.
 - **Point-to-plane data** (``tangential_weight`` 0.1). Nearest-vertex correspondences
   are wrong *along* the surface by about the motion; their tangential residuals anchor
-  the surface where it was (ICP's sliding problem), so a 5 cm whole-body motion of the
-  CMU clip was 80 % unrecovered after 30 iterations. Weighing the tangential part by
-  0.1 lets the normal residuals slide the surface (the rigidity, bone and skeleton
-  terms hold the tangential directions): CMU clip 31 -> 8 mm, noisy 4-view jumping
-  jacks 17 -> 7 mm. The data mean is rescaled by ``3 / (1 + 2 mu)`` (the effective
-  dimensions of the metric), and ``lambda_d = 2`` is the middle of the range that was
-  good on every sequence (raw weights 3-10; at 1 the noisy sequences lose track).
+  the surface where it was (ICP's sliding problem): after a 5 cm whole-body motion
+  (first frame of the CMU clip) the joints were still 37 mm off after 30 iterations,
+  11-14 mm with a tangential weight of 0.02-0.1. Weighing the tangential part by 0.1
+  lets the normal residuals slide the surface (the rigidity, bone and skeleton terms
+  hold the tangential directions): CMU clip 31 -> 8.5 mm, noisy 4-view jumping jacks
+  17 -> 7 mm. The data mean is rescaled by ``3 / (1 + 2 mu)`` (the effective
+  dimensions of the metric). ``lambda_d`` from 1.5 to 4 was about equally accurate on
+  every sequence (2 and 3 within 0.3 mm and 0.2 % overlap of each other), but the
+  noisy 4-view jumping jacks lose track at 1 (28 mm) and 0.4 (74 mm): the default 3
+  keeps a factor 2-3 from that edge.
 - **Stronger bone binding** (``lambda_b`` 10): the surface follows the rigid skeleton
   instead of dragging it (CMU clip 9.4 -> 8.1 mm, noisy kick 6.0 -> 5.1 mm).
 - **Stiff start** (``stiffness_start`` 16, halved per iteration): the first
@@ -54,8 +57,9 @@ noisy views; numbers are mean joint errors over 14 joints, 20-30 frames):
 - **sigma floor 0.3 e** (was 0.5 e): with point-to-plane residuals the floor is no
   longer needed to absorb the vertex spacing, only the hull's voxel quantisation
   (``h / sqrt(12)``, 3 mm at 1 cm voxels); 0.3 e is about twice that at ``e`` = 2 cm
-  and halves the joint error on clean data (CMU clip 6.0 -> 4.9 mm, crossed arms
-  4.0 -> 1.6 mm); 0.2 e loses track in jumping jacks.
+  and lowers the joint error on clean data (CMU clip 6.0 -> 4.9 mm, crossed arms
+  4.0 -> 1.6 mm, overlap 2.9 -> 2.3 % and 1.7 -> 1.3 %); 0.2 e loses track in jumping
+  jacks.
 - **16 candidate vertices per target** (was 32, fewer at small sigma, see
   :func:`candidate_count`): at large sigma 32 candidates smear the assignment over
   the far side of limbs (CMU clip 8.1 -> 6.1 mm) and cost twice the E-step.
@@ -123,7 +127,7 @@ class TrackOptions:
         One of :data:`METHODS`.
     lambda_d, lambda_r, lambda_b : float
         Weights of the data, rigidity and bone-binding terms (the paper: 10, 1, 1;
-        default 2, 1, 10). Each term is a weighted mean; the data mean is rescaled by
+        default 3, 1, 10). Each term is a weighted mean; the data mean is rescaled by
         ``3 / (1 + 2 tangential_weight)`` so that it keeps the size of a point-to-point
         mean square whatever the metric.
     lambda_l : float
@@ -175,7 +179,7 @@ class TrackOptions:
     """
 
     method: str = "huang2013"
-    lambda_d: float = 2.0
+    lambda_d: float = 3.0
     lambda_r: float = 1.0
     lambda_b: float = 10.0
     lambda_l: float = 100.0

@@ -192,7 +192,7 @@ properties:
     description: tracking
     default:
       method: huang2013
-      lambda_d: 2.0
+      lambda_d: 3.0
       lambda_r: 1.0
       lambda_b: 10.0
       lambda_l: 100.0

@@ -100,3 +100,5 @@ track:
   bone_jump: 0.2
   energy_jump: 10.0
   retry: true
+  lambda_s: 30.0
+  silhouette_px: 2.0

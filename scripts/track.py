@@ -15,6 +15,7 @@ def main() -> None:
         targets=snakemake.input.get("targets"),
         hull=snakemake.input.get("hull"),
         before_previous=snakemake.input.get("before_previous"),
+        dataset=snakemake.params.dataset,
     )
 
 

@@ -136,3 +136,32 @@ def test_baselines_share_the_fit_format(chain: Path, tmp_path: Path, method: str
     assert np.median(np.linalg.norm(pred - fit["vertices"], axis=1)) < 0.005
     if method == "articulated_icp":
         assert fit["local_rotations"].shape == (15, 3, 3)
+
+
+def test_first_tracked_frame_keeps_points_far_from_the_reference(chain: Path, tmp_path: Path):
+    """Frame 1 has no fit f-2, so the motion since the reference is unknown: a hull
+    moved 6 cm (3 mean edges) from the model loses no point to the distance criterion,
+    while with a known small motion it would lose them all."""
+    import dataclasses
+    import shutil
+
+    from perfcap.hull import write_hull
+    from perfcap.stages import run_partition
+
+    hull = read_hull(chain / "hull" / "000001.ply")
+    hull = dataclasses.replace(hull, vertices=hull.vertices + np.array([0.06, 0.0, 0.0]))
+    moved = tmp_path / "hull.ply"
+    write_hull(moved, hull)
+    model = chain / "model.npz"
+    previous = chain / "fit" / "000000.npz"
+    first = tmp_path / "first.npz"
+    run_partition(moved, model, previous, None, 1, {}, first)
+    dropped_first = np.count_nonzero(load_targets(first)["part"] < 0)
+    # The same hull with an f-2 fit equal to f-1 (no motion observed) loses most points.
+    still = tmp_path / "still.npz"
+    shutil.copy(previous, still)
+    later = tmp_path / "later.npz"
+    run_partition(moved, model, previous, still, 3, {}, later)
+    dropped_later = np.count_nonzero(load_targets(later)["part"] < 0)
+    assert dropped_first == 0
+    assert dropped_later > 0.5 * len(hull.vertices)

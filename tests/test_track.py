@@ -19,6 +19,7 @@ from perfcap.motion import axis_angle_matrix
 from perfcap.partition import partition_frame
 from perfcap.pipeline import track_sequence
 from perfcap.render import render_silhouette
+from perfcap.silhouette import distance_fields
 from perfcap.skeleton import parts_from_weights
 from perfcap.synth import make_rig, write_synthetic_dataset
 
@@ -314,3 +315,36 @@ def test_a_diverged_fit_is_retried_conservatively(model, monkeypatch):
     fit = tr.track_frame(pm, targets, init, tr.TrackOptions(method="cagniart2010", retry=False))
     assert fit.status == "diverged"
     np.testing.assert_array_equal(fit.state.joints, init.joints)
+
+
+# --- the silhouette term --------------------------------------------------------------------
+
+
+def test_the_silhouette_term_keeps_a_four_view_fit_inside_the_silhouettes(body, model):
+    """Four views carve a loose hull; fitted to it alone the surface is inflated. With
+    the silhouette term the fit renders closer to the silhouettes and to the truth."""
+    full, _ = body
+    centre = full.joints[0]
+    R = axis_angle_matrix(np.array([0.0, 0.0, 1.0]), np.deg2rad(3.0))
+    t = np.array([0.01, 0.02, 0.0])
+    moved = (full.vertices - centre) @ R.T + centre + t
+    truth = (model.vertices - centre) @ R.T + centre + t
+    cameras = make_rig("humaneva", 4, 3.5, [1.0, 2.2], 640, 480, np.vstack([full.vertices, moved]))
+    masks = [render_silhouette(c, moved, full.faces) for c in cameras]
+    hull = carve_hull(cameras, masks, voxel_size=0.01)
+    pm = tr.patch_model(model)
+    targets = targets_of(model, hull.vertices, hull.normals, motion=0.05)
+    fields = distance_fields(cameras, masks)
+    results = {}
+    for lambda_s in (0.0, 30.0):
+        fit = tr.track_frame(
+            pm, targets, tr.rest_state(pm, model.joints), tr.TrackOptions(lambda_s=lambda_s), fields
+        )
+        assert fit.status == "ok"
+        overlap = np.nanmean(overlap_errors(cameras, fit.vertices, model.faces, masks))
+        error = np.mean(np.linalg.norm(fit.vertices - truth, axis=1))
+        results[lambda_s] = overlap, error, float(np.max(fit.energy["silhouette"]))
+    (o0, e0, s0), (o1, e1, s1) = results[0.0], results[30.0]
+    assert s0 == 0.0 and s1 > 0.0, results  # off at lambda_s = 0
+    assert o1 < 0.9 * o0, results
+    assert e1 < e0, results

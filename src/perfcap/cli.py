@@ -203,6 +203,7 @@ def cmd_track(args: argparse.Namespace) -> int:
         targets=_frame_file(res / "targets", args.frame, ".npz"),
         hull=_frame_file(res / "hull", args.frame, ".ply"),
         before_previous=_frame_file(res / "fit", before[1], ".npz") if len(before) > 1 else None,
+        dataset=_spec(args),
     )
     print(f"wrote {out} ({status})")
     return 0

@@ -17,8 +17,9 @@ a hull point that is farther from the previous fit than the frame's motion can e
 farther than ``distance_factor * e + m`` from the nearest previous vertex, with ``e`` the
 model's mean edge length (the vertices sample the surface only to about ``e / sqrt(3)``)
 and ``m`` the observed per-frame motion of that vertex (``|fit(f-1) - fit(f-2)|``, see
-:func:`observed_motion`; 0 at the first frame, where the reference mesh is registered to
-the frame). ``distance_factor = 0`` or None switches the criterion off. Such points get
+:func:`observed_motion`). ``distance_factor = 0`` or None switches the criterion off; the
+workflow does so at the first tracked frame, where the motion since the reference is
+unknown. Such points get
 part -1 (they belong to no part); their ``prob`` stays the classifier's posterior.
 
 Classifiers (option ``classifier``)

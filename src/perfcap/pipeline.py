@@ -59,6 +59,7 @@ def track_sequence(
     from perfcap.hull import carve_hull
     from perfcap.model import model_from_dataset
     from perfcap.partition import partition_frame
+    from perfcap.silhouette import distance_fields
 
     frames = list(dataset.frames if frames is None else frames)
     if not frames:
@@ -80,6 +81,8 @@ def track_sequence(
         t1 = time.perf_counter()
         if opts.method == "huang2013":
             motion = np.linalg.norm(previous[1] - previous[0], axis=1)
+            first = frame == frames[1]
+            options = {**(partition_options or {}), **({"distance_factor": None} if first else {})}
             targets = partition_frame(
                 hull.vertices,
                 hull.normals,
@@ -88,7 +91,7 @@ def track_sequence(
                 mean_edge=model.mean_edge,
                 motion=motion,
                 frame=frame,
-                **(partition_options or {}),
+                **options,
             )
             keep = targets["keep"]
             tg = tr.Targets(
@@ -101,7 +104,8 @@ def track_sequence(
             targets = {"points": hull.vertices, "normals": hull.normals}
             tg = tr.unrestricted_targets(hull.vertices, hull.normals)
         t2 = time.perf_counter()
-        fit = tr.track_frame(pm, tg, state, opts)
+        fields = distance_fields(dataset.cameras, masks) if opts.lambda_s > 0 else None
+        fit = tr.track_frame(pm, tg, state, opts, fields)
         t3 = time.perf_counter()
         state = fit.state
         previous = [previous[1], fit.vertices]

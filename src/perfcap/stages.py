@@ -95,7 +95,8 @@ def run_partition(
     previous : path-like
         ``fit/<frame-1>.npz``, whose vertices train the classifier.
     before_previous : path-like or None
-        ``fit/<frame-2>.npz``, for the per-vertex motion allowance (None: no motion).
+        ``fit/<frame-2>.npz``, for the per-vertex motion allowance of the distance
+        criterion; None (the first tracked frame, motion unknown) switches it off.
     frame : int
     params : dict
         The ``partition`` section.
@@ -110,8 +111,13 @@ def run_partition(
     tm = load_model(model)
     prev = load_fit(previous, tm.n_vertices)["vertices"]
     motion = None
+    options = dict(params)
     if before_previous is not None:
         motion = observed_motion(prev, load_fit(before_previous, tm.n_vertices)["vertices"])
+    else:
+        # The first tracked frame: how far the subject moved since the reference is not
+        # known, so no distance can be called implausible.
+        options["distance_factor"] = None
     h = read_hull(hull)
     targets = partition_frame(
         h.vertices,
@@ -121,7 +127,7 @@ def run_partition(
         mean_edge=tm.mean_edge,
         motion=motion,
         frame=frame,
-        **params,
+        **options,
     )
     save_targets(out, targets)
     groups = np.bincount(targets["group"], minlength=3)
@@ -211,6 +217,7 @@ def run_track(
     targets: PathLike | None = None,
     hull: PathLike | None = None,
     before_previous: PathLike | None = None,
+    dataset: dict | None = None,
 ) -> str:
     """Stage ``track``: fit one frame from the previous fit; the first frame is the model.
 
@@ -232,6 +239,9 @@ def run_track(
     before_previous : path-like, optional
         ``fit/<frame-2>.npz``: with it the patch tracker starts from a constant-velocity
         prediction (``track.velocity``).
+    dataset : dict, optional
+        Dataset spec (``path``, ``format``, ``frames``) whose silhouettes feed the
+        silhouette term of ``huang2013`` (``track.lambda_s``); without it the term is off.
 
     Returns
     -------
@@ -278,7 +288,13 @@ def run_track(
             older = load_fit(before_previous, tm.n_vertices)
             prior = TrackState(older["patch_R"], older["patch_t"], older["joints"])
         init = TrackState(prev["patch_R"], prev["patch_t"], prev["joints"], prior=prior)
-        result = track_frame(pm, tg, init, opts)
+        fields = None
+        if dataset is not None and opts.method == "huang2013" and opts.lambda_s > 0:
+            from perfcap.silhouette import distance_fields
+
+            ds = open_spec(dataset)
+            fields = distance_fields(ds.cameras, frame_masks(ds, frame))
+        result = track_frame(pm, tg, init, opts, fields)
     save_fit(
         out_npz,
         out_ply,

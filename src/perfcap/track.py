@@ -75,6 +75,7 @@ fit is kept).
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -84,11 +85,12 @@ from scipy.spatial import cKDTree
 
 from perfcap.errors import InputError
 from perfcap.rotations import axial, exp_so3, log_so3, skew
+from perfcap.silhouette import outside_residuals
 from perfcap.skeleton import CHILDREN, N_JOINTS, PART_JOINTS
 
 METHODS = ("huang2013", "cagniart2010", "articulated_icp")
 STATUSES = ("ok", "no-targets", "diverged", "retried")
-ENERGY_TERMS = ("data", "rigidity", "bone", "length", "total")
+ENERGY_TERMS = ("data", "rigidity", "bone", "length", "silhouette", "total")
 
 
 def _skeleton_edges() -> np.ndarray:
@@ -176,6 +178,14 @@ class TrackOptions:
         diverged.
     retry : bool
         Retry a diverged frame from the previous fit with conservative settings.
+    lambda_s : float
+        Weight of the silhouette term (``huang2013`` only, :mod:`perfcap.silhouette`):
+        the mean, over the rim vertices of every view, of the squared distance in metres
+        by which a vertex projects outside the observed silhouette. 0 is the paper's
+        hull-only data.
+    silhouette_px : float
+        Pixel scale of the silhouette term's Cauchy weight
+        (:func:`perfcap.silhouette.outside_residuals`).
     """
 
     method: str = "huang2013"
@@ -200,6 +210,8 @@ class TrackOptions:
     bone_jump: float = 0.2
     energy_jump: float = 10.0
     retry: bool = True
+    lambda_s: float = 30.0
+    silhouette_px: float = 2.0
 
     @classmethod
     def paper(cls, **changes) -> TrackOptions:
@@ -212,6 +224,7 @@ class TrackOptions:
             "tangential_weight": 1.0,
             "stiffness_start": 1.0,
             "velocity": 0.0,
+            "lambda_s": 0.0,
         }
         return cls(**{**base, **changes})
 
@@ -228,6 +241,7 @@ class TrackOptions:
             "outlier_weight",
             "damping",
             "velocity",
+            "lambda_s",
         ):
             if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise InputError(f"track.{name}: must be finite and >= 0")
@@ -237,6 +251,8 @@ class TrackOptions:
             raise InputError("track.bone_jump and track.energy_jump: must be > 0")
         if not 0.0 <= self.tangential_weight <= 1.0:
             raise InputError("track.tangential_weight: must be in [0, 1]")
+        if not self.silhouette_px > 0:
+            raise InputError("track.silhouette_px: must be > 0")
         if self.stiffness_start < 1.0 or not 0.0 <= self.stiffness_decay <= 1.0:
             raise InputError("track.stiffness_start >= 1 and 0 <= track.stiffness_decay <= 1")
 
@@ -1005,6 +1021,7 @@ def normal_equations(
     assign: Assignments,
     opts: TrackOptions,
     bone_term: bool,
+    silhouette: tuple | None = None,
 ) -> tuple[sp.csc_matrix, np.ndarray, dict[str, float]]:
     """Gauss-Newton normal equations ``H delta = -g`` of the linearised energy.
 
@@ -1013,14 +1030,20 @@ def normal_equations(
     energy is ``sum_terms lambda * mean``, and ``H = J^T W J``, ``g = J^T W r`` with
     the same weights (so ``E ~ E0 + 2 g^T delta + delta^T H delta``).
 
+    Parameters
+    ----------
+    silhouette : tuple, optional
+        ``(vertex, offset, direction, weight, rim_weight)`` of
+        :func:`perfcap.silhouette.outside_residuals`; weighted by ``opts.lambda_s``.
+
     Returns
     -------
     H : (n, n) scipy.sparse.csc_matrix
     g : (n,) float
         Gradient ``J^T W r``.
     energy : dict of str to float
-        Unweighted means ``data``, ``rigidity``, ``bone``, ``length`` (square metres)
-        and the weighted ``total``.
+        Unweighted means ``data``, ``rigidity``, ``bone``, ``length``, ``silhouette``
+        (square metres) and the weighted ``total``.
     """
     Np = pm.n_patches
     nj = 3 * N_JOINTS
@@ -1030,7 +1053,7 @@ def normal_equations(
     jj = np.zeros((N_JOINTS, 3, N_JOINTS, 3))
     gp = np.zeros((Np, 6))
     gj = np.zeros((N_JOINTS, 3))
-    energy = {"data": 0.0, "rigidity": 0.0, "bone": 0.0, "length": 0.0}
+    energy = {"data": 0.0, "rigidity": 0.0, "bone": 0.0, "length": 0.0, "silhouette": 0.0}
 
     if len(pm.pairs) and opts.lambda_r > 0:
         Hkk, Hll, Hkl, gk, gl, e = rigidity_blocks(pm, state)
@@ -1060,6 +1083,21 @@ def normal_equations(
         blocks, grad = data_blocks_from_moments(sums)
         diag += scale * blocks
         gp += scale * grad
+
+    if silhouette is not None and silhouette[4] > 0 and opts.lambda_s > 0:
+        vertex, offset, direction, weight, rim_weight = silhouette
+        if len(vertex):
+            patch = pm.patch[vertex]
+            positions = own_predictions(pm, state)[0]
+            d = positions[vertex] - pm.centres[patch] - state.t[patch]
+            # A pure point-to-plane residual along the image-space descent direction.
+            r = offset[:, None] * direction
+            sums = group_sum(patch, data_moments(d, r, direction, weight, 0.0), Np)
+            blocks, grad = data_blocks_from_moments(sums)
+            scale = opts.lambda_s / rim_weight
+            diag += scale * blocks
+            gp += scale * grad
+            energy["silhouette"] = float(np.sum(weight * offset**2) / rim_weight)
 
     if bone_term and opts.lambda_b > 0:
         kap, gam = pm.kappa, pm.gamma
@@ -1110,6 +1148,7 @@ def normal_equations(
     energy["total"] = (
         opts.lambda_d * energy["data"]
         + opts.lambda_r * energy["rigidity"]
+        + opts.lambda_s * energy["silhouette"]
         + (opts.lambda_b * energy["bone"] + opts.lambda_l * energy["length"] if bone_term else 0.0)
     )
     H = pm.layout.matrix(
@@ -1221,7 +1260,13 @@ def _sigma_after(
     return float(np.sqrt(np.sum(assign.weight * d2) / ((1.0 + 2.0 * mu) * assign.weight.sum())))
 
 
-def fit_frame(pm: PatchModel, targets: Targets, init: TrackState, opts: TrackOptions) -> FitResult:
+def fit_frame(
+    pm: PatchModel,
+    targets: Targets,
+    init: TrackState,
+    opts: TrackOptions,
+    fields: Sequence | None = None,
+) -> FitResult:
     """EM registration of the patch model to one frame's targets.
 
     Parameters
@@ -1232,6 +1277,8 @@ def fit_frame(pm: PatchModel, targets: Targets, init: TrackState, opts: TrackOpt
     init : TrackState
         Warm start: the previous frame's fit.
     opts : TrackOptions
+    fields : sequence of perfcap.silhouette.DistanceField, optional
+        The frame's observed silhouettes, for the silhouette term (``huang2013``).
 
     Returns
     -------
@@ -1243,7 +1290,8 @@ def fit_frame(pm: PatchModel, targets: Targets, init: TrackState, opts: TrackOpt
     targets = usable_targets(targets)
     history: dict[str, list[float]] = {k: [] for k in ENERGY_TERMS}
     history["sigma"] = []
-    timings = {"e_step": 0.0, "assembly": 0.0, "solve": 0.0}
+    timings = {"e_step": 0.0, "silhouette": 0.0, "assembly": 0.0, "solve": 0.0}
+    use_silhouettes = bone_term and bool(fields) and opts.lambda_s > 0
     if len(targets) == 0:
         return _result(pm, init.without_prior(), history, 0, start, "no-targets", timings)
     state = predict_state(pm, init, opts.velocity)
@@ -1262,11 +1310,18 @@ def fit_frame(pm: PatchModel, targets: Targets, init: TrackState, opts: TrackOpt
         timings["e_step"] += t1 - t0
         if len(assign) == 0:
             break
-        H, g, energy = normal_equations(pm, state, targets, assign, it_opts, bone_term)
+        silhouette = None
+        if use_silhouettes:
+            silhouette = outside_residuals(
+                fields, *own_predictions(pm, state), scale_px=opts.silhouette_px
+            )
+        t15 = time.perf_counter()
+        timings["silhouette"] += t15 - t1
+        H, g, energy = normal_equations(pm, state, targets, assign, it_opts, bone_term, silhouette)
         t2 = time.perf_counter()
         delta = solve_step(H, g, opts.damping)
         t3 = time.perf_counter()
-        timings["assembly"] += t2 - t1
+        timings["assembly"] += t2 - t15
         timings["solve"] += t3 - t2
         previous_t = state.t
         state = apply_step(state, delta)
@@ -1349,18 +1404,23 @@ def conservative(opts: TrackOptions) -> TrackOptions:
 
 
 def track_frame(
-    pm: PatchModel, targets: Targets, init: TrackState, opts: TrackOptions
+    pm: PatchModel,
+    targets: Targets,
+    init: TrackState,
+    opts: TrackOptions,
+    fields: Sequence | None = None,
 ) -> FitResult:
     """Track one frame, retrying a diverged fit conservatively when configured.
 
     A frame whose retry diverges too keeps the previous shape and pose, with status
     ``diverged``; a frame without targets keeps them with status ``no-targets``.
+    ``fields`` are the silhouettes' distance fields (:func:`fit_frame`).
     """
-    result = fit_frame(pm, targets, init, opts)
+    result = fit_frame(pm, targets, init, opts, fields)
     if result.status != "diverged":
         return result
     if opts.retry:
-        second = fit_frame(pm, targets, init, conservative(opts))
+        second = fit_frame(pm, targets, init, conservative(opts), fields)
         if second.status == "ok":
             second.status = "retried"
             second.seconds += result.seconds

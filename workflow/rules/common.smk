@@ -156,12 +156,15 @@ def partition_inputs(wildcards):
 
 
 def track_inputs(wildcards):
-    """The model, and after the first frame: fit f-1 and targets f (or hull f)."""
+    """The model, and after the first frame: fit f-1, targets f (or hull f) and the
+    synthetic dataset, if any (the silhouette term reads the silhouettes)."""
     ds, frame = wildcards.ds, wildcards.frame
     inputs = {"model": f"results/{ds}/model.npz"}
     prev = previous_fit(wildcards)
     if prev is None:
         return inputs
+    if is_synthetic(ds):
+        inputs["dataset"] = dataset_dir(ds)
     inputs["previous"] = prev
     before = frame_before(ds, frame, 2)
     if before is not None:

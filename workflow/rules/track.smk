@@ -8,6 +8,7 @@ rule track:
         npz="results/{ds}/fit/{frame}.npz",
         ply="results/{ds}/fit/{frame}.ply",
     params:
+        dataset=dataset_spec,
         track=track_params,
     log:
         "results/{ds}/logs/track/{frame}.log",

@@ -83,6 +83,8 @@ $defs:
       sigma_decay: {type: number, minimum: 0, maximum: 1}
       velocity: {type: number, minimum: 0}
       energy_jump: {type: number, exclusiveMinimum: 0}
+      lambda_s: {type: number, minimum: 0}
+      silhouette_px: {type: number, exclusiveMinimum: 0}
   synth:
     type: object
     additionalProperties: false
@@ -213,3 +215,5 @@ properties:
       bone_jump: 0.2
       energy_jump: 10.0
       retry: true
+      lambda_s: 30.0
+      silhouette_px: 2.0

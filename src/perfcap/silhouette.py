@@ -1,0 +1,258 @@
+"""Silhouette consistency: keep a fitted surface inside every observed silhouette.
+
+The visual hull only bounds the body from outside, so a surface registered to it is pulled
+outwards wherever the hull is loose (between the rims, and much more with few views).
+The observed silhouettes say more: the true surface projects inside all of them. This
+module turns that into a one-sided residual for the tracker (:mod:`perfcap.track`): a
+model vertex on a rim (its normal nearly perpendicular to the viewing ray) that projects
+outside a silhouette is pulled back, in metres, by its pixel distance to the silhouette
+divided by the image-space rate at which it moves. Vertices inside every silhouette
+cost nothing, which keeps foreground blobs (which only enlarge a silhouette) harmless;
+the rim test keeps holes in the middle of a silhouette from pulling front-facing
+surface sideways.
+
+The distance fields are computed once per frame from the masks with OpenCV's exact
+Euclidean distance transform, on the silhouette's bounding box plus a margin.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+#: A vertex is on a rim in a view when ``|n . ray| <`` this (within ~24 degrees of tangent).
+RIM_COSINE = 0.4
+
+#: The continuous silhouette boundary lies half a pixel from the centres of the outside
+#: pixels next to it, where the pixel-centre distance transform reads 1.
+BOUNDARY_OFFSET_PX = 0.5
+
+
+#: Distance-field gradients shorter than this (unit away from ridges) are not trusted.
+MIN_GRADIENT = 0.5
+
+
+@dataclass(frozen=True)
+class DistanceField:
+    """Distance to one view's silhouette, in pixels, over a crop of the image.
+
+    Attributes
+    ----------
+    camera : perfcap.cameras.Camera
+    origin : (2,) int
+        ``(x0, y0)``: pixel ``(u, v)`` is at ``channels[:, v - y0, u - x0]``.
+    channels : (3, h, w) float32
+        Distance in pixels from each pixel centre to the nearest silhouette pixel centre
+        (0 inside), then its derivatives along ``u`` and ``v``.
+    """
+
+    camera: object
+    origin: np.ndarray
+    channels: np.ndarray
+
+    @property
+    def distance(self) -> np.ndarray:
+        """``(h, w)`` distance in pixels."""
+        return self.channels[0]
+
+
+def distance_field(camera, mask: np.ndarray, margin: float = 0.1) -> DistanceField | None:
+    """The distance field of one silhouette.
+
+    Parameters
+    ----------
+    camera : perfcap.cameras.Camera
+    mask : (H, W) bool
+        Observed silhouette.
+    margin : float
+        Crop margin around the silhouette's bounding box, as a fraction of the image's
+        larger side (beyond the crop, distances are extrapolated from its border).
+
+    Returns
+    -------
+    DistanceField or None
+        None for an empty silhouette (nothing to stay inside).
+    """
+    import cv2
+
+    mask = np.asarray(mask, dtype=bool)
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return None
+    pad = int(np.ceil(margin * max(mask.shape)))
+    y0, y1 = max(rows[0] - pad, 0), min(rows[-1] + pad + 1, mask.shape[0])
+    x0, x1 = max(cols[0] - pad, 0), min(cols[-1] + pad + 1, mask.shape[1])
+    outside = (~mask[y0:y1, x0:x1]).astype(np.uint8)
+    distance = cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    gv, gu = np.gradient(distance)
+    return DistanceField(
+        camera=camera, origin=np.array([x0, y0]), channels=np.stack([distance, gu, gv])
+    )
+
+
+def distance_fields(cameras: Sequence, masks: Sequence) -> list[DistanceField]:
+    """Distance fields of every usable view (missing and empty silhouettes skipped)."""
+    fields = []
+    for camera, mask in zip(cameras, masks, strict=True):
+        if mask is not None:
+            field = distance_field(camera, mask)
+            if field is not None:
+                fields.append(field)
+    return fields
+
+
+def sample(field: DistanceField, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Outside distance and its image gradient at sub-pixel positions.
+
+    Parameters
+    ----------
+    field : DistanceField
+    pixels : (n, 2) float
+        ``(u, v)``.
+
+    Returns
+    -------
+    distance : (n,) float, pixels
+        Bilinear; beyond the crop, the border value plus the distance to the border.
+    gradient : (n, 2) float
+    """
+    h, w = field.distance.shape
+    local = pixels - field.origin
+    inside = np.clip(local, 0.0, [w - 1, h - 1])
+    # Bilinear weights computed once for the three channels.
+    base = np.minimum(np.floor(inside).astype(np.intp), [max(w - 2, 0), max(h - 2, 0)])
+    fu, fv = (inside - base).T
+    x0, y0 = base.T
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    stack = field.channels
+    values = (
+        stack[:, y0, x0] * ((1 - fu) * (1 - fv))
+        + stack[:, y0, x1] * (fu * (1 - fv))
+        + stack[:, y1, x0] * ((1 - fu) * fv)
+        + stack[:, y1, x1] * (fu * fv)
+    )
+    distance = values[0] + np.linalg.norm(local - inside, axis=1)
+    gradient = values[1:].T.copy()
+    beyond = np.any(local != inside, axis=1)
+    # Off the crop the gradient is the direction back to it.
+    away = local[beyond] - inside[beyond]
+    gradient[beyond] = away / np.maximum(np.linalg.norm(away, axis=1), 1e-12)[:, None]
+    return distance, gradient
+
+
+def rim_vertices(
+    camera, positions: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The vertices seen edge-on from ``camera``, with a smooth rim weight.
+
+    Returns
+    -------
+    index : (m,) int
+        Vertices with ``|n . ray| < RIM_COSINE``.
+    weight : (m,) float
+        ``(1 - (cos / RIM_COSINE)^2)^2``: 1 exactly edge-on, falling smoothly to 0 at
+        the threshold, so that a vertex turning in or out of the rim set does not make
+        the energy jump (the EM would otherwise chatter instead of converging).
+    """
+    ray = positions - camera.centre
+    ray /= np.maximum(np.linalg.norm(ray, axis=1), 1e-12)[:, None]
+    cos = np.abs(np.einsum("na,na->n", ray, normals))
+    index = np.flatnonzero(cos < RIM_COSINE)
+    return index, (1.0 - (cos[index] / RIM_COSINE) ** 2) ** 2
+
+
+def outside_residuals(
+    fields: Sequence[DistanceField],
+    positions: np.ndarray,
+    normals: np.ndarray,
+    scale_px: float = 2.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """Linearised silhouette residuals of the rim vertices outside a silhouette.
+
+    For a rim vertex ``x`` projecting to ``u(x)`` with outside distance ``rho(x) =
+    D(u(x)) - 0.5`` pixels, the gradient ``dr/dx = J_u^T grad D`` (``J_u`` by central
+    differences of the camera's projection, distortion included) gives the metric
+    residual ``s = rho / |dr/dx|`` along the unit direction ``m = (dr/dx) / |dr/dx|``:
+    moving ``x`` by ``-s m`` puts it on the silhouette boundary to first order.
+
+    Parameters
+    ----------
+    fields : sequence of DistanceField
+    positions : (V, 3) float, metres
+        Predicted vertices.
+    normals : (V, 3) float
+        Their unit normals.
+    scale_px : float
+        Scale of the Cauchy weight ``1 / (1 + (rho / scale_px)^2)`` applied on top of the
+        rim weight: a vertex several pixels outside is more likely in a silhouette hole
+        or on a finger the segmentation lost than a few pixels off, and the hull data
+        already corrects gross errors. Without it small patches chatter between the two
+        terms instead of converging.
+
+    Returns
+    -------
+    vertex : (m,) int
+        Vertex of each residual (a vertex may appear once per view).
+    offset : (m,) float, metres
+        ``s > 0``.
+    direction : (m, 3) float
+        ``m``.
+    weight : (m,) float
+        Rim weights (:func:`rim_vertices`) times the Cauchy weights.
+    rim_weight : float
+        Total rim weight of the (vertex, view) pairs examined, inside or not: the
+        residuals' normaliser.
+    """
+    vertex, offset, direction, weights = [], [], [], []
+    rim_weight = 0.0
+    for field in fields:
+        camera = field.camera
+        rim, w = rim_vertices(camera, positions, normals)
+        if len(rim) == 0:
+            continue
+        x = positions[rim]
+        pixels, depth = camera.project(x)
+        front = depth > 0
+        rim, x, pixels, w = rim[front], x[front], pixels[front], w[front]
+        rim_weight += float(w.sum())
+        dist, grad = sample(field, pixels)
+        rho = dist - BOUNDARY_OFFSET_PX
+        out = rho > 0
+        if not np.any(out):
+            continue
+        # On the distance field's ridges (between two limbs) the central-difference
+        # gradient is short and its direction arbitrary: no reliable way back there.
+        length = np.linalg.norm(grad, axis=1)
+        out &= length > MIN_GRADIENT
+        if not np.any(out):
+            continue
+        rim, x, rho, w = rim[out], x[out], rho[out], w[out]
+        grad = grad[out] / length[out, None]
+        # Central differences of the projection: exact for any lens model.
+        h = 1e-4 * depth[front][out]
+        jac = np.empty((len(x), 2, 3))
+        for a in range(3):
+            step = np.zeros(3)
+            step[a] = 1.0
+            plus = camera.project(x + h[:, None] * step)[0]
+            minus = camera.project(x - h[:, None] * step)[0]
+            jac[:, :, a] = (plus - minus) / (2.0 * h[:, None])
+        dr = np.einsum("nia,ni->na", jac, grad)
+        rate = np.linalg.norm(dr, axis=1)
+        ok = rate > 1e-9  # J_u^T g is ~ focal / depth for a unit g off the ray
+        vertex.append(rim[ok])
+        offset.append(rho[ok] / rate[ok])
+        direction.append(dr[ok] / rate[ok, None])
+        weights.append(w[ok] / (1.0 + (rho[ok] / scale_px) ** 2))
+    if not vertex:
+        return np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)), np.zeros(0), rim_weight
+    return (
+        np.concatenate(vertex),
+        np.concatenate(offset),
+        np.concatenate(direction),
+        np.concatenate(weights),
+        rim_weight,
+    )

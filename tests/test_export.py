@@ -28,6 +28,7 @@ from perfcap.export import (
     export_fits,
     joint_rotations,
     joints_csv_columns,
+    sequence_skeleton,
     skeleton_error,
     up_rotation,
     write_bvh,
@@ -35,7 +36,7 @@ from perfcap.export import (
     write_mesh_sequence,
 )
 from perfcap.fit import save_fit
-from perfcap.skeleton import JOINT_NAMES, LEAVES, N_JOINTS, PARENTS
+from perfcap.skeleton import CHILDREN, JOINT_NAMES, LEAVES, N_JOINTS, PARENTS
 
 J = {name: i for i, name in enumerate(JOINT_NAMES)}
 FPS = 25.0
@@ -255,6 +256,29 @@ def test_bvh_error_with_varying_bone_lengths(tmp_path: Path, body_rest: np.ndarr
     np.testing.assert_allclose(err, skeleton_error(joints, body_rest), atol=1e-5)
     assert err[:, 0].max() < 1e-5  # the root is placed exactly
     assert err.mean() > 5 * MM  # +-5% on 0.1-0.5 m bones is visible, and measured
+
+
+def test_sequence_skeleton_absorbs_constant_differences(
+    tmp_path: Path, body_rest: np.ndarray
+) -> None:
+    """A tracked skeleton whose bones are 3% longer and whose pelvis sits 4 mm forward of
+    the rig's, constantly: the BVH built on the sequence skeleton re-imports exactly,
+    the one built on the reference rig does not."""
+    tracked_rest = body_rest.copy()
+    tracked_rest[1:] = body_rest[0] + 1.03 * (body_rest[1:] - body_rest[0])
+    tracked_rest[0] += np.array([0.0, -0.004, 0.0])  # the pelvis joint alone moves
+    joints = random_motion(tracked_rest, 25)
+    fitted = sequence_skeleton(joints, body_rest)
+    assert skeleton_error(joints, body_rest).max() > 4 * MM
+    path = tmp_path / "sequence.bvh"
+    write_bvh(path, joints, fitted, FPS, up="+z")
+    err = np.linalg.norm(reimported_joints(path, "+z") - joints, axis=-1)
+    assert err.max() < 1e-5
+    # Bone directions stay the reference's where a joint has a single child.
+    for j in [j for j in range(1, N_JOINTS) if len(CHILDREN[PARENTS[j]]) == 1]:
+        a = fitted[j] - fitted[PARENTS[j]]
+        b = body_rest[j] - body_rest[PARENTS[j]]
+        assert np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b) > 1 - 1e-12
 
 
 def test_bvh_centimetres(tmp_path: Path, body_rest: np.ndarray) -> None:

@@ -43,10 +43,9 @@ def surface_error(
     -------
     mean, p95 : float, metres
     """
-    import trimesh
+    from perfcap.proximity import closest_points
 
-    mesh = trimesh.Trimesh(truth_vertices, truth_faces, process=False)
-    _, distance, _ = trimesh.proximity.closest_point(mesh, np.asarray(vertices))
+    _, distance, _ = closest_points(vertices, truth_vertices, truth_faces)
     return float(distance.mean()), float(np.percentile(distance, 95))
 
 
@@ -114,7 +113,7 @@ def partition_quality(
         in the outlier group), ``true_dropped`` (points within 1 cm put in the outlier
         group); NaN where undefined.
     """
-    import trimesh
+    from perfcap.proximity import closest_points
 
     points = np.asarray(points, dtype=np.float64)
     if len(points) == 0:
@@ -125,8 +124,7 @@ def partition_quality(
             "phantom_recall": nan,
             "true_dropped": nan,
         }
-    mesh = trimesh.Trimesh(truth_vertices, truth_faces, process=False)
-    closest, distance, triangle = trimesh.proximity.closest_point(mesh, points)
+    closest, distance, triangle = closest_points(points, truth_vertices, truth_faces)
     corners = np.asarray(truth_faces)[triangle]
     nearest = np.argmin(
         np.linalg.norm(np.asarray(truth_vertices)[corners] - closest[:, None, :], axis=2), axis=1

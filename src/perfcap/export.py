@@ -42,10 +42,12 @@ Skeleton solve (:func:`joint_rotations`)
     turns its bone by the minimal rotation (swing, no twist) from the rest direction,
     carried by the parent's frame, to the tracked direction; pelvis and neck, which have
     three children, take the least-squares (Kabsch) rotation of their children's rest
-    offsets onto the tracked ones. Leaves keep their parent's frame. BVH bones have the
-    rest lengths, so a re-imported skeleton matches the tracked joints exactly (to the
-    file's 1e-6 precision) when their bone lengths are the rest ones, and otherwise
-    deviates by the accumulated length changes; :func:`skeleton_error` measures it.
+    offsets onto the tracked ones. Leaves keep their parent's frame. ``export_fits`` gives
+    the BVH bones the reference directions and the sequence's mean tracked lengths
+    (:func:`sequence_skeleton`), so a re-imported skeleton matches the tracked joints
+    exactly (to the file's 1e-6 precision) when their bone lengths are constant, and
+    otherwise deviates by the accumulated length changes about those means;
+    :func:`skeleton_error` measures it.
 """
 
 from __future__ import annotations
@@ -64,7 +66,8 @@ from perfcap.body import forward_kinematics
 from perfcap.errors import InputError
 from perfcap.fit import load_fit
 from perfcap.io import atomic_output
-from perfcap.skeleton import CHILDREN, JOINT_NAMES, LEAVES, N_JOINTS, PARENTS
+from perfcap.rotations import kabsch
+from perfcap.skeleton import CHILDREN, JOINT_NAMES, LEAVES, N_JOINTS, PARENTS, PART_JOINTS
 
 UP_AXES: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z", "-z")
 """Accepted values of a dataset's ``up`` (the same as :mod:`perfcap.dataset`)."""
@@ -188,19 +191,6 @@ def _swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(rotvec).as_matrix().reshape(*a.shape[:-1], 3, 3)
 
 
-def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Proper rotations ``R`` minimising ``sum_i |R src_i - dst_i|^2``.
-
-    ``src`` (n, 3) and ``dst`` (..., n, 3) broadcast; returns (..., 3, 3).
-    """
-    m = np.einsum("...ni,...nj->...ij", dst, np.broadcast_to(src, dst.shape))
-    u, _, vt = np.linalg.svd(m)
-    # Flip the weakest axis where the best orthogonal map would be a reflection.
-    d = np.where(np.linalg.det(u @ vt) < 0, -1.0, 1.0)
-    u[..., :, 2] *= d[..., None]
-    return u @ vt
-
-
 def joint_rotations(joints: np.ndarray, rest_joints: np.ndarray) -> np.ndarray:
     """Local joint rotations that point each rest bone along the tracked bone.
 
@@ -240,10 +230,58 @@ def joint_rotations(joints: np.ndarray, rest_joints: np.ndarray) -> np.ndarray:
             g = _swing(carried, x[:, c] - x[:, j]) @ g_parent
         else:
             idx = list(children)
-            g = _kabsch(rest[idx] - rest[j], x[:, idx] - x[:, j, None, :])
+            g = kabsch(rest[idx] - rest[j], x[:, idx] - x[:, j, None, :])
         glob[:, j] = g
         local[:, j] = np.swapaxes(g_parent, -1, -2) @ g
     return local
+
+
+def sequence_skeleton(joints: np.ndarray, rest_joints: np.ndarray) -> np.ndarray:
+    """The rest skeleton with the sequence's mean bone lengths and mean joint groups.
+
+    A BVH has one offset per bone. Tracked bones keep their lengths only up to the
+    tracker's tolerance and may differ from the reference by a constant (the fit places
+    joints slightly differently from the model's rig): using the sequence's mean lengths
+    removes that constant from every re-imported position, leaving only the variation.
+    Likewise the children of pelvis and neck take their mean tracked offsets in their
+    parent's (Kabsch) frame, so that a group whose shape differs from the reference by
+    a constant (say, a pelvis joint a millimetre forward) is reproduced exactly.
+
+    Parameters
+    ----------
+    joints : (F, 15, 3) float, metres
+        Tracked joints (F >= 1).
+    rest_joints : (15, 3) float, metres
+        Reference skeleton: the bone directions.
+
+    Returns
+    -------
+    (15, 3) float64, metres
+        Same root, same bone directions, mean tracked lengths.
+    """
+    x = _joints_array(joints)
+    rest = _rest_array(rest_joints)
+    if len(x) == 0:
+        return rest.copy()
+    offsets = rest - rest[PARENTS]
+    offsets[0] = 0.0
+    for j in range(1, N_JOINTS):
+        length = np.linalg.norm(offsets[j])
+        tracked = np.linalg.norm(x[:, j] - x[:, PARENTS[j]], axis=-1).mean()
+        if length > 0:
+            offsets[j] *= tracked / length
+    for part in PART_JOINTS:
+        kids = np.asarray(CHILDREN[part])
+        if len(kids) < 2:
+            continue
+        seen = x[:, kids] - x[:, part, None, :]  # (F, k, 3)
+        for _ in range(3):  # alternate: frames given the offsets, offsets given the frames
+            frames = kabsch(offsets[kids], seen)  # (F, 3, 3)
+            offsets[kids] = np.einsum("fba,fkb->ka", frames, seen) / len(x)
+    out = rest.copy()
+    for j in range(1, N_JOINTS):  # parents come before children
+        out[j] = out[PARENTS[j]] + offsets[j]
+    return out
 
 
 def skeleton_error(joints: np.ndarray, rest_joints: np.ndarray) -> np.ndarray:
@@ -685,7 +723,8 @@ def export_fits(
     faces : (T, 3) int
         The model's triangles (the fits share its topology).
     rest_joints : (15, 3) float, metres
-        Reference skeleton (the model's joints at the first frame).
+        Reference skeleton (the model's joints at the first frame): the BVH's bone
+        directions; its bone lengths are the sequence's means (:func:`sequence_skeleton`).
     fps : float
         The dataset's frames per second.
     up : str
@@ -728,6 +767,7 @@ def export_fits(
         )
     step = int(steps[0]) if len(steps) else 1
     joints = np.stack([fit["joints"] for fit in fits])
+    rest = sequence_skeleton(joints, rest)
     vertices = np.stack([fit["vertices"] for fit in fits])
     statuses = [fit["status"] for fit in fits]
 

@@ -154,11 +154,14 @@ def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarr
     normals : (V, 3) float64 or None
         Vertex normals when the file stores them.
     """
-    import trimesh
-
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: file not found")
+    own = _read_own_ply(path)
+    if own is not None:
+        return own
+    import trimesh
+
     try:
         mesh = trimesh.load(path, process=False, force="mesh")
     except Exception as exc:  # trimesh raises many types for corrupt files
@@ -167,8 +170,65 @@ def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarr
     faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
     normals = None
     ply = mesh.metadata.get("_ply_raw", {}).get("vertex", {}).get("data") if mesh.metadata else None
-    if ply is not None and all(k in ply.dtype.names for k in ("nx", "ny", "nz")):
-        normals = np.column_stack([ply["nx"], ply["ny"], ply["nz"]]).astype(np.float64)
+    # Binary PLYs give a structured array, ASCII ones a dict of columns.
+    columns = ply.dtype.names if isinstance(ply, np.ndarray) else ply
+    if columns is not None and all(k in columns for k in ("nx", "ny", "nz")):
+        normals = np.column_stack([np.ravel(ply[k]) for k in ("nx", "ny", "nz")]).astype(np.float64)
+    if not np.all(np.isfinite(vertices)):
+        raise InputError(f"{path}: mesh has non-finite vertex coordinates")
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise InputError(f"{path}: mesh faces index missing vertices")
+    return vertices, faces, normals
+
+
+def _read_own_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
+    """Read a PLY in exactly the layout :func:`write_mesh` writes, or None for any other.
+
+    Every stage job reads a hull or fit; this path saves each of them trimesh's import
+    (about 0.25 s of a 1 s job). Anything else (ASCII, other properties or elements) goes
+    to trimesh.
+    """
+    with open(path, "rb") as fh:
+        head = fh.read(65536)
+        end = head.find(b"end_header\n")
+        if not head.startswith(b"ply\n") or end < 0:
+            return None
+        lines = head[:end].decode("ascii", "replace").splitlines()[1:]
+        lines = [ln for ln in lines if not ln.startswith("comment ")]
+        names = ["x", "y", "z"]
+        if len(lines) == 10:  # with normals (7 without)
+            names += ["nx", "ny", "nz"]
+        expected = [
+            "format binary_little_endian 1.0",
+            "element vertex *",
+            *[f"property float {n}" for n in names],
+            "element face *",
+            "property list uchar int vertex_indices",
+        ]
+        if len(lines) != len(expected) or any(
+            ln != want and not (want.endswith("*") and ln.startswith(want[:-1]))
+            for ln, want in zip(lines, expected, strict=True)
+        ):
+            return None
+        try:
+            n_vertices = int(lines[1].split()[2])
+            n_faces = int(lines[len(names) + 2].split()[2])
+        except (IndexError, ValueError):
+            return None
+        fh.seek(end + len(b"end_header\n"))
+        body = fh.read()
+    vsize, fsize = 4 * len(names) * n_vertices, 13 * n_faces
+    if len(body) != vsize + fsize:
+        raise InputError(
+            f"{path}: truncated or padded PLY ({len(body)} data bytes, expected {vsize + fsize})"
+        )
+    data = np.frombuffer(body, dtype="<f4", count=len(names) * n_vertices)
+    data = data.reshape(n_vertices, len(names)).astype(np.float64)
+    fdata = np.frombuffer(body, dtype=[("n", "u1"), ("v", "<i4", (3,))], offset=vsize)
+    if n_faces and np.any(fdata["n"] != 3):
+        return None
+    vertices, faces = data[:, :3].copy(), fdata["v"].astype(np.int64)
+    normals = data[:, 3:].copy() if len(names) == 6 else None
     if not np.all(np.isfinite(vertices)):
         raise InputError(f"{path}: mesh has non-finite vertex coordinates")
     if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):

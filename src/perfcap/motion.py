@@ -31,6 +31,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from perfcap.body import forward_kinematics
 from perfcap.errors import InputError
+from perfcap.rotations import kabsch
 from perfcap.skeleton import CHILDREN, JOINT_NAMES, LEAVES, N_JOINTS, PARENTS
 
 _J = {name: i for i, name in enumerate(JOINT_NAMES)}
@@ -201,33 +202,6 @@ def frame_alignment(a0: np.ndarray, b0: np.ndarray, a1: np.ndarray, b1: np.ndarr
     f0 = _orthonormal_frame(a0, b0)
     f1 = _orthonormal_frame(a1, b1)
     return f1 @ np.swapaxes(f0, -1, -2)
-
-
-def kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
-    """Rotations best mapping vectors ``src`` onto ``dst`` in the least-squares sense.
-
-    Parameters
-    ----------
-    src : (..., n, 3) float
-        Vectors before (broadcast against ``dst``).
-    dst : (..., n, 3) float
-        Vectors after.
-    weights : (n,) float, optional
-        Weight of each vector pair (default 1).
-
-    Returns
-    -------
-    (..., 3, 3) float
-        Proper rotations R minimising ``sum_i w_i |R src_i - dst_i|^2``.
-    """
-    src, dst = np.broadcast_arrays(np.asarray(src, float), np.asarray(dst, float))
-    w = np.ones(src.shape[-2]) if weights is None else np.asarray(weights, float)
-    m = np.einsum("...ni,...nj,n->...ij", dst, src, w)
-    u, _, vt = np.linalg.svd(m)
-    d = np.sign(np.linalg.det(u @ vt))
-    d = np.where(d == 0, 1.0, d)
-    u = u * np.concatenate([np.ones((*d.shape, 2)), d[..., None]], axis=-1)[..., None, :]
-    return u @ vt
 
 
 def _scaled_rotation(rot: np.ndarray, s: np.ndarray) -> np.ndarray:

@@ -60,6 +60,7 @@ def track_sequence(
     from perfcap.model import model_from_dataset
     from perfcap.partition import partition_frame
     from perfcap.silhouette import distance_fields
+    from perfcap.stages import track_articulated
 
     frames = list(dataset.frames if frames is None else frames)
     if not frames:
@@ -69,6 +70,7 @@ def track_sequence(
     opts = tr.TrackOptions(**(track_options or {}))
     state = tr.rest_state(pm, model.joints)
     previous = [model.vertices, model.vertices]
+    articulated: dict = {}  # the skeleton-only baseline's own state, carried frame to frame
     for frame in frames[1:]:
         t0 = time.perf_counter()
         masks = [
@@ -104,8 +106,12 @@ def track_sequence(
             targets = {"points": hull.vertices, "normals": hull.normals}
             tg = tr.unrestricted_targets(hull.vertices, hull.normals)
         t2 = time.perf_counter()
-        fields = distance_fields(dataset.cameras, masks) if opts.lambda_s > 0 else None
-        fit = tr.track_frame(pm, tg, state, opts, fields)
+        if opts.method == "articulated_icp":
+            fit = track_articulated(model, articulated, tg, opts)
+            articulated = fit.extra
+        else:
+            fields = distance_fields(dataset.cameras, masks) if opts.lambda_s > 0 else None
+            fit = tr.track_frame(pm, tg, state, opts, fields)
         t3 = time.perf_counter()
         state = fit.state
         previous = [previous[1], fit.vertices]

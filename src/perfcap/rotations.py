@@ -1,4 +1,5 @@
-"""Small rotation helpers shared by the trackers: cross-product matrices, SO(3) exp/log."""
+"""Small rotation helpers shared by the trackers, motion and export: cross-product
+matrices, SO(3) exp/log, least-squares rotations (Kabsch)."""
 
 from __future__ import annotations
 
@@ -40,3 +41,30 @@ def axial(M: np.ndarray) -> np.ndarray:
         [M[..., 1, 2] - M[..., 2, 1], M[..., 2, 0] - M[..., 0, 2], M[..., 0, 1] - M[..., 1, 0]],
         axis=-1,
     )
+
+
+def kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Rotations best mapping vectors ``src`` onto ``dst`` in the least-squares sense.
+
+    Parameters
+    ----------
+    src : (..., n, 3) float
+        Vectors before (broadcast against ``dst``).
+    dst : (..., n, 3) float
+        Vectors after.
+    weights : (n,) float, optional
+        Weight of each vector pair (default 1).
+
+    Returns
+    -------
+    (..., 3, 3) float
+        Proper rotations R minimising ``sum_i w_i |R src_i - dst_i|^2``.
+    """
+    src, dst = np.broadcast_arrays(np.asarray(src, float), np.asarray(dst, float))
+    w = np.ones(src.shape[-2]) if weights is None else np.asarray(weights, float)
+    m = np.einsum("...ni,...nj,n->...ij", dst, src, w)
+    u, _, vt = np.linalg.svd(m)
+    d = np.sign(np.linalg.det(u @ vt))
+    d = np.where(d == 0, 1.0, d)
+    u = u * np.concatenate([np.ones((*d.shape, 2)), d[..., None]], axis=-1)[..., None, :]
+    return u @ vt

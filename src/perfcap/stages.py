@@ -162,8 +162,12 @@ def _fit_targets(method: str, targets: PathLike | None, hull: PathLike | None):
     return unrestricted_targets(h.vertices, h.normals)
 
 
-def _track_articulated(tm, prev: dict, targets, opts):
-    """One frame of the skeleton-only baseline, returned like the patch tracker's result."""
+def track_articulated(tm, prev: dict, targets, opts):
+    """One frame of the skeleton-only baseline, returned like the patch tracker's result.
+
+    ``prev`` holds the previous fit's ``local_rotations`` and ``root_translation`` (the
+    articulated state); without them the fit starts from the rest pose.
+    """
     from types import SimpleNamespace
 
     from perfcap.articulated import ArticulatedState, fit_articulated, rest_articulated_state
@@ -200,6 +204,7 @@ def _track_articulated(tm, prev: dict, targets, opts):
         iterations=fit.iterations,
         seconds=fit.seconds,
         status=fit.status,
+        timings={},
         extra={
             "local_rotations": np.asarray(fit.state.local_rotations, np.float32),
             "root_translation": np.asarray(fit.state.root_translation, np.float32),
@@ -280,7 +285,7 @@ def run_track(
         raise InputError(f"{previous}: has {len(prev['patch_t'])} patches, the model {Np}")
     tg = _fit_targets(opts.method, targets, hull)
     if opts.method == "articulated_icp":
-        result = _track_articulated(tm, prev, tg, opts)
+        result = track_articulated(tm, prev, tg, opts)
     else:
         pm = patch_model(tm)
         prior = None
@@ -322,7 +327,11 @@ def run_track(
 
 
 def evaluate_frame(
-    dataset: Dataset, frame: int, fit: dict, faces: np.ndarray
+    dataset: Dataset,
+    frame: int,
+    fit: dict,
+    faces: np.ndarray,
+    truth_mesh: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict[str, float | int | str]:
     """Metrics of one fitted frame (DESIGN.md section 7).
 
@@ -334,6 +343,8 @@ def evaluate_frame(
         From :func:`perfcap.fit.load_fit`.
     faces : (F, 3) int
         Model topology.
+    truth_mesh : (vertices, faces), optional
+        The frame's ground-truth mesh if already read (else read here when it exists).
 
     Returns
     -------
@@ -367,8 +378,10 @@ def evaluate_frame(
         index = int(np.flatnonzero(truth[0] == frame)[0])
         row["joint_mm"] = 1000 * joint_error(fit["joints"], truth[1][index])
     mesh_path = dataset.groundtruth_mesh_path(frame)
-    if mesh_path is not None:
-        tv, tf, _ = read_mesh(mesh_path)
+    if truth_mesh is None and mesh_path is not None:
+        truth_mesh = read_mesh(mesh_path)[:2]
+    if truth_mesh is not None:
+        tv, tf = truth_mesh
         mean, p95 = surface_error(fit["vertices"], tv, tf)
         row["surface_mm"], row["surface_p95_mm"] = 1000 * mean, 1000 * p95
     for part, length in bone_lengths_by_part(fit["joints"][None]).items():
@@ -398,12 +411,13 @@ def run_evaluate_frame(
 
     tm = load_model(model)
     dataset = open_spec(spec)
-    row = evaluate_frame(dataset, frame, load_fit(fit, tm.n_vertices), tm.faces)
-    parts_path = dataset.root / "groundtruth" / "mesh_parts.npy"
     mesh_path = dataset.groundtruth_mesh_path(frame)
-    if targets is not None and mesh_path is not None and parts_path.is_file():
+    truth = read_mesh(mesh_path)[:2] if mesh_path is not None else None
+    row = evaluate_frame(dataset, frame, load_fit(fit, tm.n_vertices), tm.faces, truth)
+    parts_path = dataset.root / "groundtruth" / "mesh_parts.npy"
+    if targets is not None and truth is not None and parts_path.is_file():
         t = load_targets(targets)
-        tv, tf, _ = read_mesh(mesh_path)
+        tv, tf = truth
         parts = np.load(parts_path, allow_pickle=False)
         row.update(partition_quality(t["points"], t["part"], t["group"], tv, tf, parts))
     write_json(out, row)

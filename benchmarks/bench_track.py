@@ -12,8 +12,8 @@ Per motion and method it prints: mean joint error (14 joints, mm), mean and p95 
 error (mm), silhouette overlap error (the fitted mesh rendered into every view against
 the observed silhouettes, %), the largest per-part bone-length standard deviation (cm),
 the median seconds per frame of the track stage (inside the process) with its E-step /
-assembly / solve split, iterations per frame, the drift ratio (mean joint error of the
-last 10 frames over the first 10) and the statuses.
+silhouette term / assembly / solve split, iterations per frame, the drift ratio (mean
+joint error of the last 10 frames over the first 10) and the statuses.
 
 ``--suite issue`` runs the tables of the tracking issue: clean 8-view sequences,
 noisy 4-view sequences (blobs and holes) and a 100-frame drift check.
@@ -38,12 +38,13 @@ from perfcap.dataset import open_dataset
 from perfcap.evaluate import bone_lengths_by_part, joint_error, overlap_errors, surface_error
 from perfcap.io import read_mesh
 from perfcap.pipeline import track_sequence
+from perfcap.silhouette import distance_fields
 from perfcap.skeleton import PART_NAMES
 from perfcap.synth import write_synthetic_dataset
 
 HEADER = (
     f"{'motion':<14}{'method':<14}{'joint mm':>9}{'surf mm':>8}{'p95 mm':>8}{'overlap %':>10}"
-    f"{'bone cm':>8}{'s/frame':>8}{'e-step':>7}{'assem':>7}{'solve':>7}{'iters':>6}"
+    f"{'bone cm':>8}{'s/frame':>8}{'e-step':>7}{'silh':>7}{'assem':>7}{'solve':>7}{'iters':>6}"
     f"{'drift':>6}  status"
 )
 
@@ -99,7 +100,9 @@ def evaluate_sequence(ds, method: str, overrides: dict, overlap: bool = True) ->
                 np.nanmean(overlap_errors(ds.cameras, fit.vertices, faces, masks))
             )
         rows["secs"].append(fit.seconds)
-        rows["parts"].append([fit.timings.get(k, 0.0) for k in ("e_step", "assembly", "solve")])
+        rows["parts"].append(
+            [fit.timings.get(k, 0.0) for k in ("e_step", "silhouette", "assembly", "solve")]
+        )
         rows["iters"].append(fit.iterations)
         statuses.append(fit.status)
         joints.append(fit.state.joints)
@@ -131,7 +134,8 @@ def row(motion: str, method: str, m: dict) -> str:
     return (
         f"{motion:<14}{method:<14}{1000 * m['joint']:9.1f}{1000 * m['surf']:8.1f}"
         f"{1000 * m['p95']:8.1f}{m['overlap']:10.2f}{100 * m['bone_sd']:8.2f}{m['secs']:8.3f}"
-        f"{br[0]:7.3f}{br[1]:7.3f}{br[2]:7.3f}{m['iters']:6.1f}{m['drift']:6.2f}  {m['status']}"
+        f"{br[0]:7.3f}{br[1]:7.3f}{br[2]:7.3f}{br[3]:7.3f}{m['iters']:6.1f}{m['drift']:6.2f}"
+        f"  {m['status']}"
     )
 
 
@@ -192,10 +196,14 @@ def timed_sequence(ds, overrides: dict, repeat: int) -> dict:
             t["part"][keep].astype(np.int64),
             t["group"][keep] == 1,
         )
-        runs = [tr.track_frame(pm, tg, state, opts) for _ in range(repeat)]
+        masks = [ds.silhouette(c.name, out.frame) for c in ds.cameras]
+        fields = distance_fields(ds.cameras, masks) if opts.lambda_s > 0 else None
+        runs = [tr.track_frame(pm, tg, state, opts, fields) for _ in range(repeat)]
         best = min(runs, key=lambda r: r.seconds)
         secs.append(best.seconds)
-        parts.append([best.timings.get(k, 0.0) for k in ("e_step", "assembly", "solve")])
+        parts.append(
+            [best.timings.get(k, 0.0) for k in ("e_step", "silhouette", "assembly", "solve")]
+        )
         iters.append(best.iterations)
         targets.append(len(tg))
         jerr.append(joint_error(out.fit.state.joints, truth[out.frame]))
@@ -224,7 +232,7 @@ def sweep(root: Path, args, overrides, key: str, values: list) -> None:
     section, _, name = key.partition(".")
     print(f"\ntrack-stage time against {key} ({path.name}, huang2013, best of {args.repeat})")
     print(
-        f"{key:>26}{'targets':>9}{'s/frame':>9}{'e-step':>8}{'assem':>7}{'solve':>7}"
+        f"{key:>26}{'targets':>9}{'s/frame':>9}{'e-step':>8}{'silh':>7}{'assem':>7}{'solve':>7}"
         f"{'iters':>6}{'s/iter':>8}{'joint mm':>9}"
     )
     for value in values:
@@ -234,7 +242,8 @@ def sweep(root: Path, args, overrides, key: str, values: list) -> None:
         br = m["parts"]
         print(
             f"{value!s:>26}{m['targets']:9.0f}{m['secs']:9.3f}{br[0]:8.3f}{br[1]:7.3f}"
-            f"{br[2]:7.3f}{m['iters']:6.1f}{m['secs'] / m['iters']:8.4f}{1000 * m['joint']:9.1f}",
+            f"{br[2]:7.3f}{br[3]:7.3f}{m['iters']:6.1f}{m['secs'] / m['iters']:8.4f}"
+            f"{1000 * m['joint']:9.1f}",
             flush=True,
         )
 

@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
+import pandas as pd
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -32,11 +32,13 @@ def write_config(workdir: Path, config: dict) -> None:
     (workdir / "config.yaml").write_text(yaml.safe_dump(config))
 
 
+# Five frames of the demo's motion and rig at 640x480: the tracking issue's bars hold.
 TINY = {
     "datasets": {
-        "tiny": {"synth": {"frames": 3, "cameras": 4, "width": 320, "height": 240}},
+        "tiny": {"synth": {"frames": 5, "cameras": 8, "width": 640, "height": 480}},
     }
 }
+FRAMES = 5
 
 
 def test_tiny_synthetic_run(tmp_path: Path):
@@ -44,23 +46,29 @@ def test_tiny_synthetic_run(tmp_path: Path):
     run = snakemake(tmp_path)
     assert run.returncode == 0, run.stderr[-3000:]
     summary = (tmp_path / "results" / "tiny" / "check.txt").read_text()
-    assert "frames    0-2 (3 frames" in summary and "cameras   4 at 320x240" in summary
+    assert "frames    0-4 (5 frames" in summary and "cameras   8 at 640x480" in summary
     assert (tmp_path / "results" / "tiny" / "benchmarks" / "synth.tsv").is_file()
     assert (tmp_path / "results" / "tiny" / "logs" / "synth.log").read_text().strip()
     from perfcap.fit import load_fit
 
-    statuses = [load_fit(tmp_path / f"results/tiny/fit/{f:06d}.npz")["status"] for f in range(3)]
+    statuses = [
+        load_fit(tmp_path / f"results/tiny/fit/{f:06d}.npz")["status"] for f in range(FRAMES)
+    ]
     assert statuses[0] == "reference" and all(s in ("ok", "retried") for s in statuses[1:])
-    for f in (1, 2):
+    for f in range(1, FRAMES):
         assert (tmp_path / f"results/tiny/benchmarks/track/{f:06d}.tsv").is_file()
         assert "track frame" in (tmp_path / f"results/tiny/logs/track/{f:06d}.log").read_text()
     summary = json.loads((tmp_path / "results/tiny/eval/summary.json").read_text())
-    assert summary["frames"] == 3 and summary["status"]["reference"] == 1
-    for key in ("overlap_pct", "joint_mm", "surface_mm", "bone_torso_cm"):
-        assert np.isfinite(summary["metrics"][key]["mean"]), key
+    assert summary["frames"] == FRAMES and summary["status"]["reference"] == 1
+    # The tracking issue's accuracy bars (the reference frame is exact by definition).
+    assert summary["metrics"]["joint_mm"]["mean"] < 30.0
+    assert summary["metrics"]["surface_mm"]["mean"] < 10.0
+    assert summary["metrics"]["overlap_pct"]["mean"] < 3.0
     assert set(summary["seconds"]) >= {"synth", "model", "hull", "partition", "track"}
-    metrics = (tmp_path / "results/tiny/eval/metrics.csv").read_text().splitlines()
-    assert len(metrics) == 4 and metrics[0].startswith("frame,status,")
+    metrics = pd.read_csv(tmp_path / "results/tiny/eval/metrics.csv")
+    assert len(metrics) == FRAMES and list(metrics.columns[:2]) == ["frame", "status"]
+    bones = metrics[[c for c in metrics.columns if c.startswith("bone_")]]
+    assert len(bones.columns) == 10 and bones.std(ddof=0).max() < 1.0  # cm
     for name in ("error_curves.png", "bone_lengths.png", "animation.gif", "overlay_000001.png"):
         assert (tmp_path / "results/tiny/plots" / name).stat().st_size > 1000, name
     export = tmp_path / "results/tiny/export"
@@ -155,3 +163,30 @@ def test_interrupted_run_resumes(tmp_path: Path):
     kept = [name for name in done if after[name] == done[name]]
     assert "000000.npz" in kept and "000001.npz" in kept
     assert (tmp_path / "results" / "small" / "eval" / "summary.json").is_file()
+
+
+def test_two_datasets_side_by_side_with_overrides(tmp_path: Path):
+    """Two datasets in one config; one overrides the tracking method."""
+    from perfcap.fit import load_fit
+
+    small = {"frames": 3, "cameras": 4, "width": 320, "height": 240}
+    config = {
+        "datasets": {
+            "a": {"synth": small},
+            "b": {
+                "synth": {**small, "motion": "kick"},
+                "overrides": {"track": {"method": "cagniart2010"}},
+            },
+        },
+        "hull": {"voxel_size": 0.015},
+    }
+    write_config(tmp_path, config)
+    run = snakemake(tmp_path)
+    assert run.returncode == 0, run.stderr[-3000:]
+    for ds, method in (("a", "huang2013"), ("b", "cagniart2010")):
+        assert (tmp_path / f"results/{ds}/eval/summary.json").is_file()
+        assert (tmp_path / f"results/{ds}/export/skeleton.bvh").is_file()
+        assert load_fit(tmp_path / f"results/{ds}/fit/000002.npz")["method"] == method
+    # cagniart2010 tracks the hull itself: no partition targets for dataset b.
+    assert (tmp_path / "results/a/targets/000002.npz").is_file()
+    assert not (tmp_path / "results/b/targets").exists()

@@ -8,7 +8,8 @@ Methods (``TrackOptions.method``):
     outlier class and a normal gate; the M-step is one Gauss-Newton step on 6 unknowns
     per patch (a small rotation applied on the left, ``R <- exp([w]x) R``, and a
     translation) and 3 per joint, minimising
-    ``E = lambda_r E_r + lambda_d E_data + lambda_b E_bone + lambda_l E_skeleton``.
+    ``E = lambda_r E_r + lambda_d E_data + lambda_b E_bone + lambda_l E_skeleton +
+    lambda_s E_silhouette``.
 ``cagniart2010``
     Cagniart, Boyer & Ilic (2010): the same patch tracker on all hull points, with no
     partition and no bone or skeleton term; joints are read out afterwards by least
@@ -60,6 +61,16 @@ noisy views; numbers are mean joint errors over 14 joints, 20-30 frames):
   and lowers the joint error on clean data (CMU clip 6.0 -> 4.9 mm, crossed arms
   4.0 -> 1.6 mm, overlap 2.9 -> 2.3 % and 1.7 -> 1.3 %); 0.2 e loses track in jumping
   jacks.
+- **Silhouette term** (``lambda_s`` 30, :mod:`perfcap.silhouette`). The hull only bounds
+  the body from outside, so a surface fitted to it alone is inflated: on noisy 4-view
+  kicks the fit rendered 3.7 % of the silhouette area outside the silhouettes, against
+  the true mesh's 2.4 % noise floor, and missed only what the noise removes. Rim
+  vertices that project outside an observed silhouette are pulled back (one-sided, a
+  smooth rim weight and a 2-pixel Cauchy weight so that small hand patches do not
+  chatter). Noisy 4-view overlap 6.22 / 6.07 / 4.64 % -> 5.13 / 4.86 / 3.54 %
+  (jumping jacks / kick / crossed arms), joint errors 3.9 / 5.5 / 5.2 -> 3.1 / 4.1 /
+  3.7 mm; clean 8-view jumping jacks 2.96 -> 2.52 %, 3.2 -> 2.6 mm. Weights 10 and
+  100 were within 0.3 % overlap of 30; 100 and more doubled the iterations.
 - **16 candidate vertices per target** (was 32, fewer at small sigma, see
   :func:`candidate_count`): at large sigma 32 candidates smear the assignment over
   the far side of limbs (CMU clip 8.1 -> 6.1 mm) and cost twice the E-step.

@@ -188,14 +188,7 @@ def timed_sequence(ds, overrides: dict, repeat: int) -> dict:
     ):
         if state is None:
             state = tr.rest_state(pm, ds.model().joints)
-        t = out.targets
-        keep = t["keep"]
-        tg = tr.Targets(
-            t["points"][keep].astype(np.float64),
-            t["normals"][keep].astype(np.float64),
-            t["part"][keep].astype(np.int64),
-            t["group"][keep] == 1,
-        )
+        tg = tr.partitioned_targets(out.targets)
         masks = [ds.silhouette(c.name, out.frame) for c in ds.cameras]
         fields = distance_fields(ds.cameras, masks) if opts.lambda_s > 0 else None
         runs = [tr.track_frame(pm, tg, state, opts, fields) for _ in range(repeat)]

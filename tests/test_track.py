@@ -46,13 +46,7 @@ def targets_of(model, points, normals, motion=None):
     out = partition_frame(
         points, normals, model.vertices, model.labels, mean_edge=model.mean_edge, motion=motion
     )
-    keep = out["keep"]
-    return tr.Targets(
-        out["points"][keep].astype(np.float64),
-        out["normals"][keep].astype(np.float64),
-        out["part"][keep].astype(np.int64),
-        out["group"][keep] == 1,
-    )
+    return tr.partitioned_targets(out)
 
 
 # --- a known rigid motion ---------------------------------------------------------------

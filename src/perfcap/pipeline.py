@@ -95,13 +95,7 @@ def track_sequence(
                 frame=frame,
                 **options,
             )
-            keep = targets["keep"]
-            tg = tr.Targets(
-                targets["points"][keep].astype(np.float64),
-                targets["normals"][keep].astype(np.float64),
-                targets["part"][keep].astype(np.int64),
-                targets["group"][keep] == 1,
-            )
+            tg = tr.partitioned_targets(targets)
         else:
             targets = {"points": hull.vertices, "normals": hull.normals}
             tg = tr.unrestricted_targets(hull.vertices, hull.normals)

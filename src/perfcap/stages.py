@@ -143,19 +143,12 @@ def run_partition(
 
 
 def _fit_targets(method: str, targets: PathLike | None, hull: PathLike | None):
-    from perfcap.track import Targets, unrestricted_targets
+    from perfcap.track import partitioned_targets, unrestricted_targets
 
     if method == "huang2013":
-        from perfcap.partition import GROUP_JOINT, load_targets
+        from perfcap.partition import load_targets
 
-        t = load_targets(targets)
-        keep = t["keep"]
-        return Targets(
-            t["points"][keep].astype(np.float64),
-            t["normals"][keep].astype(np.float64),
-            t["part"][keep].astype(np.int64),
-            t["group"][keep] == GROUP_JOINT,
-        )
+        return partitioned_targets(load_targets(targets))
     from perfcap.hull import read_hull
 
     h = read_hull(hull)
@@ -389,6 +382,10 @@ def evaluate_frame(
     return row
 
 
+#: Hull points scored per frame by :func:`perfcap.evaluate.partition_quality`.
+QUALITY_SAMPLE = 10_000
+
+
 def run_evaluate_frame(
     spec: dict,
     frame: int,
@@ -401,7 +398,8 @@ def run_evaluate_frame(
 
     With ``targets`` and ground-truth meshes with per-vertex parts, the partition's
     quality is added (``part_accuracy``, ``phantom_fraction``, ``phantom_recall``,
-    ``true_dropped``; see :func:`perfcap.evaluate.partition_quality`).
+    ``true_dropped``; see :func:`perfcap.evaluate.partition_quality`), on at most
+    :data:`QUALITY_SAMPLE` hull points drawn with the frame number as seed.
     """
     from perfcap.evaluate import partition_quality
     from perfcap.fit import load_fit
@@ -419,7 +417,13 @@ def run_evaluate_frame(
         t = load_targets(targets)
         tv, tf = truth
         parts = np.load(parts_path, allow_pickle=False)
-        row.update(partition_quality(t["points"], t["part"], t["group"], tv, tf, parts))
+        # The four fractions need no more than a few thousand points (+-1% at 95%
+        # confidence from 10,000); a fixed seed keeps the metrics reproducible.
+        n = len(t["points"])
+        pick = np.sort(np.random.default_rng(frame).choice(n, min(n, QUALITY_SAMPLE), False))
+        row.update(
+            partition_quality(t["points"][pick], t["part"][pick], t["group"][pick], tv, tf, parts)
+        )
     write_json(out, row)
     logger.info("evaluate frame %d: overlap %.2f%%", frame, row["overlap_pct"])
 

@@ -581,6 +581,20 @@ class Targets:
         return len(self.points)
 
 
+def partitioned_targets(partition: dict[str, np.ndarray]) -> Targets:
+    """The kept targets of a partition result (:func:`perfcap.partition.partition_frame`
+    or :func:`perfcap.partition.load_targets`), near-joint ones flagged."""
+    from perfcap.partition import GROUP_JOINT
+
+    keep = np.asarray(partition["keep"], dtype=bool)
+    return Targets(
+        np.asarray(partition["points"], np.float64)[keep].reshape(-1, 3),
+        np.asarray(partition["normals"], np.float64)[keep].reshape(-1, 3),
+        np.asarray(partition["part"], np.int64)[keep],
+        np.asarray(partition["group"])[keep] == GROUP_JOINT,
+    )
+
+
 def unrestricted_targets(points: np.ndarray, normals: np.ndarray) -> Targets:
     """Targets that may match any patch (no partition), e.g. raw hull vertices."""
     n = len(points)

@@ -190,3 +190,30 @@ def test_two_datasets_side_by_side_with_overrides(tmp_path: Path):
     # cagniart2010 tracks the hull itself: no partition targets for dataset b.
     assert (tmp_path / "results/a/targets/000002.npz").is_file()
     assert not (tmp_path / "results/b/targets").exists()
+
+
+def test_slurm_profile_dry_run(tmp_path: Path):
+    """The SLURM profile parses and plans the run (submitting needs a cluster; the live
+    test is described in README.md)."""
+    import importlib.util
+
+    import pytest
+
+    if importlib.util.find_spec("snakemake_executor_plugin_slurm") is None:
+        pytest.skip("snakemake-executor-plugin-slurm is not installed")
+    profile = yaml.safe_load((REPO / "workflow/profiles/slurm/profile.yaml").read_text())
+    assert profile["executor"] == "slurm" and profile["slurm-status-command"] == "squeue"
+    assert profile["set-resources"]["track"]["runtime"] <= 10
+    write_config(tmp_path, {"datasets": {"mini": {"synth": {"frames": 3, "cameras": 4}}}})
+    dry = subprocess.run(
+        [
+            *snakemake_command(tmp_path, "-n"),
+            "--workflow-profile",
+            str(REPO / "workflow/profiles/slurm"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert dry.returncode == 0, dry.stderr[-2000:]
+    assert "Group job chain" in dry.stdout + dry.stderr  # partition + track: one submission

@@ -1,5 +1,7 @@
 # SLURM cluster runs: `snakemake --workflow-profile workflow/profiles/slurm`.
 # Needs `python3 -m pip install snakemake-executor-plugin-slurm` on the submit host.
+# Jobs are submitted with --export=ALL: the submitting shell's PATH / venv / PYTHONPATH
+# must also make perfcap importable on the compute nodes (e.g. a shared venv).
 # Set the partition (and account, if your site needs one) below.
 executor: slurm
 jobs: 100
@@ -13,6 +15,18 @@ default-resources:
   cpus_per_task: 1
 # Without SLURM accounting (sacct), ask squeue for job states.
 slurm-status-command: squeue
+# First status check 10 s after a submission (the plugin's default, 40 s, is paid at every
+# dependency level: a 5-frame run took 242 s with it, 112 s with 10). With squeue, the
+# cluster's MinJobAge must be at least 3x this value.
+slurm-init-seconds-before-status-checks: 10
+# A grouped chain asks SLURM for the sum of its jobs' runtimes (9 jobs x 30 min = 4.5 h
+# for 5 frames, about a week for 175 frames, which pends forever above a partition's
+# MaxTime). A partition or track step takes seconds: keep the per-frame limits small.
+set-resources:
+  partition:
+    runtime: 2
+  track:
+    runtime: 5
 # Each frame's partition and fit depend on the previous fit, so submitting them one by
 # one pays the queue latency twice per frame. Grouping the chain submits one job per
 # dataset for partition + track (hulls and evaluations stay separate, in parallel).

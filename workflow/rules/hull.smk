@@ -6,6 +6,8 @@ rule hull:
         dataset_input,
     output:
         "results/{ds}/hull/{frame}.ply",
+    # Hulls feed the chain; evaluations and plots can wait.
+    priority: 1
     params:
         dataset=dataset_spec,
         hull=hull_params,

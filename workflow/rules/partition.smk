@@ -6,6 +6,8 @@ rule partition:
         unpack(partition_inputs),
     output:
         "results/{ds}/targets/{frame}.npz",
+    # The partition -> track chain is the critical path: schedule it before free jobs.
+    priority: 2
     params:
         partition=partition_params,
     log:

@@ -7,6 +7,8 @@ rule track:
     output:
         npz="results/{ds}/fit/{frame}.npz",
         ply="results/{ds}/fit/{frame}.ply",
+    # The partition -> track chain is the critical path: schedule it before free jobs.
+    priority: 2
     params:
         dataset=dataset_spec,
         track=track_params,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
 
 from perfcap import track as tr
 from perfcap.body import load_body
@@ -20,7 +21,7 @@ from perfcap.partition import partition_frame
 from perfcap.pipeline import track_sequence
 from perfcap.render import render_silhouette
 from perfcap.silhouette import distance_fields
-from perfcap.skeleton import parts_from_weights
+from perfcap.skeleton import PARENTS, parts_from_weights
 from perfcap.synth import make_rig, write_synthetic_dataset
 
 
@@ -142,7 +143,9 @@ def stacked_residuals(pm, model, targets, assign, opts):
     Rigidity: per neighbour pair (k, l) and vertex v of P_k u P_l, ``sqrt(w) (x_k(v) -
     x_l(v))`` with ``w = alpha_vk + alpha_vl``; data: per assignment ``sqrt(c) A^(1/2)
     (x_k(v) - y)``; bone: per patch ``sqrt(kappa) (R beta0 + c + t - gamma J_a - (1 -
-    gamma) J_b)``; skeleton: per joint pair ``|J_i - J_j| - L_ij``. Each term is scaled
+    gamma) J_b)``; skeleton: per joint pair ``|J_i - J_j| - L_ij`` and, for pelvis and
+    neck, the joint in its children's Kabsch frame against the rest (written out here
+    with scipy's rotation fit, independently of the tracker's). Each term is scaled
     by ``sqrt(lambda / sum of its weights)`` as documented in track.py (the data term
     also by ``3 / (1 + 2 mu)``).
     """
@@ -178,7 +181,16 @@ def stacked_residuals(pm, model, targets, assign, opts):
         bone = bone_scale * (foot - gam * J[pm.bone_a] - (1 - gam) * J[pm.bone_b])
         length = np.linalg.norm(J[edges[:, 0]] - J[edges[:, 1]], axis=1)
         skeleton = np.sqrt(opts.lambda_l / len(edges)) * (length - pm.rest_edges)
-        return np.concatenate([rig.ravel(), data.ravel(), bone.ravel(), skeleton])
+        anchors = []
+        for part in (0, 1):  # pelvis and neck: the parts with several children
+            kids = [j for j in range(15) if PARENTS[j] == part]
+            m, m0 = J[kids].mean(axis=0), pm.rest_joints[kids].mean(axis=0)
+            rot, _ = Rotation.align_vectors(J[kids] - m, pm.rest_joints[kids] - m0)
+            anchors.append(
+                np.sqrt(opts.lambda_l / len(edges))
+                * ((J[part] - m) - rot.apply(pm.rest_joints[part] - m0))
+            )
+        return np.concatenate([rig.ravel(), data.ravel(), bone.ravel(), skeleton, *anchors])
 
     return residuals
 

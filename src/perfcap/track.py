@@ -95,7 +95,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from perfcap.errors import InputError
-from perfcap.rotations import axial, exp_so3, log_so3, skew
+from perfcap.rotations import axial, exp_so3, kabsch, log_so3, skew
 from perfcap.silhouette import outside_residuals
 from perfcap.skeleton import CHILDREN, N_JOINTS, PART_JOINTS
 
@@ -116,6 +116,15 @@ def _skeleton_edges() -> np.ndarray:
 
 
 SKELETON_EDGES = _skeleton_edges()
+
+#: Parts with several children (pelvis, neck) and their children. The pelvis joint lies
+#: almost on the line between the hips, so the distances of :data:`SKELETON_EDGES` barely
+#: see it move forward or back: :func:`anchor_residual` holds it in its children's frame.
+ANCHORED_PARTS = tuple(
+    (part, np.array(CHILDREN[part], dtype=np.int64))
+    for part in PART_JOINTS
+    if len(CHILDREN[part]) > 1
+)
 
 
 def skeleton_edge_lengths(joints: np.ndarray) -> np.ndarray:
@@ -144,10 +153,11 @@ class TrackOptions:
         ``3 / (1 + 2 tangential_weight)`` so that it keeps the size of a point-to-point
         mean square whatever the metric.
     lambda_l : float
-        Weight of the skeleton term: the mean squared change, in square metres, of the
+        Weight of the skeleton term: the squared changes, in square metres, of the
         distances between the joints of each rigid part (the bones, and for pelvis and
         neck also hip-hip, neck-hip, shoulder-shoulder and head-shoulder) from the
-        reference. 0 is the paper's free joints; default 100.
+        reference, plus the squared :func:`anchor_residual` of pelvis and neck, divided by
+        the number of distances. 0 is the paper's free joints; default 100.
     tangential_weight : float
         ``mu`` of the data metric ``A = mu I + (1 - mu) m m^T`` (``m`` the target
         normal): 1 is the paper's point-to-point distance, default 0.1.
@@ -380,6 +390,7 @@ class PatchModel:
     part_adjacency: np.ndarray
     mean_edge: float
     rest_edges: np.ndarray = field(default_factory=lambda: np.zeros(len(SKELETON_EDGES)))
+    rest_joints: np.ndarray = field(default_factory=lambda: np.zeros((N_JOINTS, 3)))
 
     @property
     def n_patches(self) -> int:
@@ -509,6 +520,7 @@ def patch_model(model) -> PatchModel:
         part_adjacency=adjacency15,
         mean_edge=float(model.mean_edge),
         rest_edges=skeleton_edge_lengths(np.asarray(model.joints, dtype=np.float64)),
+        rest_joints=np.asarray(model.joints, dtype=np.float64),
     )
 
 
@@ -1039,6 +1051,57 @@ def rigidity_blocks(pm: PatchModel, state: TrackState) -> tuple[np.ndarray, ...]
     return own_block(ak, Dkk), own_block(al, Dll), Hkl, gk, gl, e
 
 
+def anchor_residual(
+    joints: np.ndarray, rest_joints: np.ndarray, part: int, children: np.ndarray
+) -> np.ndarray:
+    """Where a multi-child part's joint is, in its children's frame, against the rest.
+
+    ``r = (J_p - m) - R (J0_p - m0)``, ``m`` the children's centroid and ``R`` the Kabsch
+    rotation of their rest offsets onto the current ones: zero whenever the part's joints
+    form the reference shape, whatever its rigid motion (``|r|`` is invariant).
+
+    Returns
+    -------
+    (3,) float, metres
+    """
+    kids, rest_kids = joints[children], rest_joints[children]
+    m, m0 = kids.mean(axis=0), rest_kids.mean(axis=0)
+    R = kabsch(rest_kids - m0, kids - m)
+    return (joints[part] - m) - R @ (rest_joints[part] - m0)
+
+
+def anchor_jacobian(
+    joints: np.ndarray, rest_joints: np.ndarray, part: int, children: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`anchor_residual`, its Jacobian by central differences and the joints it uses.
+
+    The rotation depends on the children, so the Jacobian is taken numerically (12
+    Kabsch solves of 3 points: negligible next to the rest of the step).
+
+    Returns
+    -------
+    r : (3,) float, metres
+    J : (3, 3 k) float
+        Derivative with respect to the coordinates of ``members`` (row-major).
+    members : (k,) int
+        ``part`` then ``children``.
+    """
+    members = np.concatenate([[part], children])
+    r = anchor_residual(joints, rest_joints, part, children)
+    h = 1e-6
+    J = np.empty((3, 3 * len(members)))
+    for i, joint in enumerate(members):
+        for a in range(3):
+            plus, minus = joints.copy(), joints.copy()
+            plus[joint, a] += h
+            minus[joint, a] -= h
+            J[:, 3 * i + a] = (
+                anchor_residual(plus, rest_joints, part, children)
+                - anchor_residual(minus, rest_joints, part, children)
+            ) / (2 * h)
+    return r, J, members
+
+
 def normal_equations(
     pm: PatchModel,
     state: TrackState,
@@ -1169,6 +1232,14 @@ def normal_equations(
         np.add.at(jj, (ej, slice(None), ei), -uu)
         np.add.at(gj, ei, w * r[:, None] * u)
         np.add.at(gj, ej, -w * r[:, None] * u)
+        # Multi-child parts: each joint held in its children's frame, same weight.
+        for part, children in ANCHORED_PARTS:
+            ra, Ja, members = anchor_jacobian(state.joints, pm.rest_joints, part, children)
+            k = len(members)
+            block = (w * Ja.T @ Ja).reshape(k, 3, k, 3)
+            jj[np.ix_(members, range(3), members, range(3))] += block
+            gj[members] += (w * Ja.T @ ra).reshape(k, 3)
+            energy["length"] += float(ra @ ra) / len(ei)
 
     energy["total"] = (
         opts.lambda_d * energy["data"]

@@ -104,7 +104,8 @@ def track_sequence(
             fit = track_articulated(model, articulated, tg, opts)
             articulated = fit.extra
         else:
-            fields = distance_fields(dataset.cameras, masks) if opts.lambda_s > 0 else None
+            use = opts.method == "huang2013" and opts.lambda_s > 0  # the baselines never do
+            fields = distance_fields(dataset.cameras, masks) if use else None
             fit = tr.track_frame(pm, tg, state, opts, fields)
         t3 = time.perf_counter()
         state = fit.state

@@ -119,6 +119,15 @@ def test_bad_motion_name(tmp_path: Path):
     assert not (tmp_path / "x" / "dataset.json").exists()
 
 
+def test_bad_parameter_fails_before_rendering(tmp_path: Path):
+    """A path object where the schema wants a string fails at once, naming the key."""
+    with pytest.raises(InputError, match=r"^synth\.bvh: PosixPath\('clip\.bvh'\) is not of type"):
+        write_synthetic_dataset(tmp_path / "y", params(bvh=Path("clip.bvh")))
+    assert not (tmp_path / "y").exists()
+    with pytest.raises(InputError, match=r"^synth\.frames: 0 is less than the minimum of 1$"):
+        write_synthetic_dataset(tmp_path / "y", params(frames=0))
+
+
 def test_cli_synth_then_check(tmp_path: Path, capsys):
     from perfcap.cli import main
 

@@ -283,9 +283,16 @@ def write_synthetic_dataset(out: str | Path, params: dict, name: str = "syntheti
     -------
     dict
         Timings in seconds: ``pose``, ``render``, ``write`` and ``total``.
+
+    Raises
+    ------
+    InputError
+        Parameters that do not fit the config schema, before anything is rendered.
     """
+    from perfcap.config import validate_section
     from perfcap.render import NoiseConfig, apply_noise, render_silhouette
 
+    validate_section(params, "synth")
     start = time.perf_counter()
     out = Path(out)
     seq = make_sequence(params)

@@ -37,6 +37,7 @@ synth:
   seed: 0
   bvh: null
   bvh_start: 0
+  distortion: [0.0, 0.0, 0.0, 0.0, 0.0]
   calibration_noise:
     pixels: 0.0
     degrees: 0.0

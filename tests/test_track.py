@@ -86,12 +86,21 @@ def test_rigid_motion_is_recovered_from_a_visual_hull(body, model):
 # --- a short sequence --------------------------------------------------------------------
 
 
-def test_tracked_sequence_meets_the_accuracy_bars(tmp_path):
-    """5 tracked frames of jumping jacks, 8 views at 640x480: the issue's bars."""
+@pytest.mark.parametrize(
+    ("build", "distortion"),
+    [("average", [0.0] * 5), ("heavy", [-0.2, 0.05, 0.0005, -0.0005, 0.0])],
+    ids=["average", "heavy-barrel-lens"],
+)
+def test_tracked_sequence_meets_the_accuracy_bars(tmp_path, build, distortion):
+    """5 tracked frames of jumping jacks, 8 views at 640x480: the issue's bars, for the
+    default body and for the heavy build seen through a wide-angle (barrel) lens."""
     params = section_defaults("synth")
-    params.update(motion="jumping_jacks", frames=6, width=640, height=480)
+    params.update(
+        motion="jumping_jacks", frames=6, width=640, height=480, build=build, distortion=distortion
+    )
     write_synthetic_dataset(tmp_path / "jj", params, name="jj")
     ds = open_dataset(tmp_path / "jj")
+    np.testing.assert_allclose(ds.cameras[0].dist, distortion)
     _, truth = ds.groundtruth_joints()
     reference = ds.model()
     joints, errors, surface, overlap = [reference.joints], [], [], []

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -308,6 +308,9 @@ def write_synthetic_dataset(out: str | Path, params: dict, name: str = "syntheti
         int(params["height"]),
         verts.reshape(-1, 3),
     )
+    distortion = np.asarray(params.get("distortion") or np.zeros(5), dtype=np.float64)
+    if np.any(distortion != 0):
+        cameras = [replace(c, dist=distortion.copy()) for c in cameras]
     noise_params = dict(params.get("noise") or {})
     noise = NoiseConfig(seed=int(params["seed"]), **noise_params)
     calib = params.get("calibration_noise") or {}

@@ -106,6 +106,11 @@ $defs:
       seed: {type: integer, minimum: 0}
       bvh: {type: [string, "null"]}
       bvh_start: {type: integer, minimum: 0}
+      distortion:
+        type: array
+        items: {type: number}
+        minItems: 5
+        maxItems: 5
       calibration_noise:
         type: object
         additionalProperties: false
@@ -159,6 +164,7 @@ properties:
       seed: 0
       bvh: null
       bvh_start: 0
+      distortion: [0.0, 0.0, 0.0, 0.0, 0.0]
       calibration_noise: {pixels: 0.0, degrees: 0.0}
       noise:
         boundary_px: 0.0

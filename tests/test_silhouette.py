@@ -166,3 +166,21 @@ def test_silhouette_blocks_are_the_gauss_newton_blocks_of_their_residuals():
         ) / 2e-6
     np.testing.assert_allclose(H.toarray()[:n, :n], J.T @ J, atol=1e-7 * np.abs(J.T @ J).max())
     np.testing.assert_allclose(g[:n], J.T @ r0, atol=1e-7 * np.abs(g).max())
+
+
+def test_vertices_outside_the_image_are_left_alone():
+    """A sphere half out of the frame: its silhouette is cut at the image border, and the
+    part beyond it gets no residual (the view cannot see it)."""
+    camera = front_camera()
+    ball = sphere(0.3)
+    shifted = ball.vertices + np.array([1.2, 0.0, 0.0])  # centre at u = 640
+    mask = render_silhouette(camera, shifted, ball.faces)
+    assert mask[:, -1].any()  # cut by the right border
+    fields = distance_fields([camera], [mask])
+    bigger = shifted + 0.02 * ball.vertex_normals
+    vertex, offset, _, _, _ = outside_residuals(fields, bigger, ball.vertex_normals)
+    pixels = camera.project(bigger[vertex])[0]
+    assert len(vertex) > 20
+    assert np.all(pixels[:, 0] <= camera.width - 0.5)
+    # Inside the image the inflation is still seen: 2 cm at 3 m is ~5 px.
+    assert np.median(offset) == pytest.approx(0.02, abs=0.006)

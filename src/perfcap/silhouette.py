@@ -9,7 +9,8 @@ outside a silhouette is pulled back, in metres, by its pixel distance to the sil
 divided by the image-space rate at which it moves. Vertices inside every silhouette
 cost nothing, which keeps foreground blobs (which only enlarge a silhouette) harmless;
 the rim test keeps holes in the middle of a silhouette from pulling front-facing
-surface sideways.
+surface sideways. Vertices projecting outside the image are left alone: a subject partly
+out of a camera's field of view is not evidence against them.
 
 The distance fields are computed once per frame from the masks with OpenCV's exact
 Euclidean distance transform, on the silhouette's bounding box plus a margin.
@@ -215,7 +216,9 @@ def outside_residuals(
             continue
         x = positions[rim]
         pixels, depth = camera.project(x)
-        front = depth > 0
+        # Beyond the image the view says nothing (the subject may leave its field of view).
+        size = np.array([camera.width, camera.height])
+        front = (depth > 0) & np.all((pixels >= -0.5) & (pixels <= size - 0.5), axis=1)
         rim, x, pixels, w = rim[front], x[front], pixels[front], w[front]
         rim_weight += float(w.sum())
         dist, grad = sample(field, pixels)

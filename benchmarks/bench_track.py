@@ -40,6 +40,7 @@ from perfcap.io import read_mesh
 from perfcap.pipeline import track_sequence
 from perfcap.silhouette import distance_fields
 from perfcap.skeleton import PART_NAMES
+from perfcap.stages import frame_masks
 from perfcap.synth import write_synthetic_dataset
 
 HEADER = (
@@ -90,12 +91,7 @@ def evaluate_sequence(ds, method: str, overrides: dict, overlap: bool = True) ->
         rows["surf"].append(mean)
         rows["p95"].append(p95)
         if overlap:
-            masks = [
-                ds.silhouette(c.name, out.frame)
-                if ds.silhouette_path(c.name, out.frame).exists()
-                else None
-                for c in ds.cameras
-            ]
+            masks = frame_masks(ds, out.frame)
             rows["overlap"].append(
                 np.nanmean(overlap_errors(ds.cameras, fit.vertices, faces, masks))
             )
@@ -189,7 +185,7 @@ def timed_sequence(ds, overrides: dict, repeat: int) -> dict:
         if state is None:
             state = tr.rest_state(pm, ds.model().joints)
         tg = tr.partitioned_targets(out.targets)
-        masks = [ds.silhouette(c.name, out.frame) for c in ds.cameras]
+        masks = frame_masks(ds, out.frame)
         fields = distance_fields(ds.cameras, masks) if opts.lambda_s > 0 else None
         runs = [tr.track_frame(pm, tg, state, opts, fields) for _ in range(repeat)]
         best = min(runs, key=lambda r: r.seconds)

@@ -71,6 +71,7 @@ from perfcap.evaluate import (
 from perfcap.io import read_mesh
 from perfcap.pipeline import track_sequence
 from perfcap.skeleton import CHILDREN, JOINT_NAMES, PARENTS, part_of_joint
+from perfcap.stages import frame_masks
 from perfcap.synth import write_synthetic_dataset
 
 DEFAULT_BVH = Path(__file__).resolve().parents[2] / "shared" / "data" / "cmu" / "01_01.bvh"
@@ -294,14 +295,6 @@ def describe_overrides(ov: dict[str, dict]) -> str:
     return ", ".join(pairs) if pairs else "all parameters at their defaults"
 
 
-def observed_masks(ds: Dataset, frame: int) -> list[np.ndarray | None]:
-    """The frame's silhouettes, None for a view without one."""
-    return [
-        ds.silhouette(c.name, frame) if ds.silhouette_path(c.name, frame).exists() else None
-        for c in ds.cameras
-    ]
-
-
 # --------------------------------------------------------------------------- run context
 
 
@@ -371,7 +364,7 @@ def score_frame(
     dict
         ``joint_mm``, ``surface_mm``, ``surface_p95_mm`` and ``overlap_pct``.
     """
-    masks = observed_masks(ds, frame) if masks is None else masks
+    masks = frame_masks(ds, frame) if masks is None else masks
     tv, tf, _ = read_mesh(ds.groundtruth_mesh_path(frame))
     mean, p95 = surface_error(vertices, tv, tf)
     overlap = overlap_errors(ds.cameras, vertices, ds.model().faces, masks)
@@ -643,7 +636,7 @@ def nricp_sequence(ds: Dataset, steps: Iterable[Iterable[float]], ov: dict[str, 
     steps = [list(s) for s in steps]
     previous, rows = ref.vertices.copy(), []
     for frame in ds.frames[1:]:
-        masks = observed_masks(ds, frame)
+        masks = frame_masks(ds, frame)
         hull = carve_hull(ds.cameras, masks, frame=frame, **ov["hull"])
         start = time.perf_counter()
         status = "no-targets"
@@ -858,7 +851,7 @@ def unpartitioned_sequence(
     _, truth = ds.groundtruth_joints()
     rows = []
     for frame in ds.frames[1:]:
-        masks = observed_masks(ds, frame)
+        masks = frame_masks(ds, frame)
         hull = carve_hull(ds.cameras, masks, frame=frame, **ov["hull"])
         rng = np.random.default_rng([seed, frame])
         n = len(hull.vertices)

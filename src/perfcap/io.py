@@ -159,7 +159,7 @@ def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarr
         raise InputError(f"{path}: file not found")
     own = _read_own_ply(path)
     if own is not None:
-        return own
+        return _checked_mesh(path, *own)
     import trimesh
 
     try:
@@ -174,6 +174,13 @@ def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarr
     columns = ply.dtype.names if isinstance(ply, np.ndarray) else ply
     if columns is not None and all(k in columns for k in ("nx", "ny", "nz")):
         normals = np.column_stack([np.ravel(ply[k]) for k in ("nx", "ny", "nz")]).astype(np.float64)
+    return _checked_mesh(path, vertices, faces, normals)
+
+
+def _checked_mesh(
+    path: Path, vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The mesh as read, or a one-line error naming the file."""
     if not np.all(np.isfinite(vertices)):
         raise InputError(f"{path}: mesh has non-finite vertex coordinates")
     if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
@@ -227,13 +234,8 @@ def _read_own_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None
     fdata = np.frombuffer(body, dtype=[("n", "u1"), ("v", "<i4", (3,))], offset=vsize)
     if n_faces and np.any(fdata["n"] != 3):
         return None
-    vertices, faces = data[:, :3].copy(), fdata["v"].astype(np.int64)
     normals = data[:, 3:].copy() if len(names) == 6 else None
-    if not np.all(np.isfinite(vertices)):
-        raise InputError(f"{path}: mesh has non-finite vertex coordinates")
-    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
-        raise InputError(f"{path}: mesh faces index missing vertices")
-    return vertices, faces, normals
+    return data[:, :3].copy(), fdata["v"].astype(np.int64), normals
 
 
 def write_mesh(

@@ -396,6 +396,15 @@ def observed_motion(prev_vertices: np.ndarray, prev2_vertices: np.ndarray) -> np
     return np.linalg.norm(a - b, axis=1)
 
 
+def frame_options(params: dict, motion: np.ndarray | None) -> dict:
+    """Partition options for a frame whose observed motion is ``motion``.
+
+    Without one (the first tracked frame: no fit f-2, so the motion since the reference
+    is unknown) no distance can be called implausible, and the distance criterion is off.
+    """
+    return dict(params) if motion is not None else {**params, "distance_factor": None}
+
+
 def distance_outliers(
     points: np.ndarray,
     fitted: Classifier,

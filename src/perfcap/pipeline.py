@@ -58,9 +58,9 @@ def track_sequence(
     from perfcap import track as tr
     from perfcap.hull import carve_hull
     from perfcap.model import model_from_dataset
-    from perfcap.partition import partition_frame
+    from perfcap.partition import frame_options, observed_motion, partition_frame
     from perfcap.silhouette import distance_fields
-    from perfcap.stages import track_articulated
+    from perfcap.stages import frame_masks, track_articulated
 
     frames = list(dataset.frames if frames is None else frames)
     if not frames:
@@ -69,31 +69,24 @@ def track_sequence(
     pm = tr.patch_model(model)
     opts = tr.TrackOptions(**(track_options or {}))
     state = tr.rest_state(pm, model.joints)
-    previous = [model.vertices, model.vertices]
+    previous: list[np.ndarray] = [model.vertices]  # the last two fits' vertices
     articulated: dict = {}  # the skeleton-only baseline's own state, carried frame to frame
     for frame in frames[1:]:
         t0 = time.perf_counter()
-        masks = [
-            dataset.silhouette(c.name, frame)
-            if dataset.silhouette_path(c.name, frame).exists()
-            else None
-            for c in dataset.cameras
-        ]
+        masks = frame_masks(dataset, frame)
         hull = carve_hull(dataset.cameras, masks, frame=frame, **(hull_options or {}))
         t1 = time.perf_counter()
         if opts.method == "huang2013":
-            motion = np.linalg.norm(previous[1] - previous[0], axis=1)
-            first = frame == frames[1]
-            options = {**(partition_options or {}), **({"distance_factor": None} if first else {})}
+            motion = observed_motion(previous[-1], previous[-2]) if len(previous) > 1 else None
             targets = partition_frame(
                 hull.vertices,
                 hull.normals,
-                previous[1],
+                previous[-1],
                 model.labels,
                 mean_edge=model.mean_edge,
                 motion=motion,
                 frame=frame,
-                **options,
+                **frame_options(partition_options or {}, motion),
             )
             tg = tr.partitioned_targets(targets)
         else:
@@ -109,7 +102,7 @@ def track_sequence(
             fit = tr.track_frame(pm, tg, state, opts, fields)
         t3 = time.perf_counter()
         state = fit.state
-        previous = [previous[1], fit.vertices]
+        previous = [previous[-1], fit.vertices]
         yield FrameOutput(
             frame,
             len(hull.vertices),

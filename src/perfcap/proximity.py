@@ -13,6 +13,7 @@ vectorised.
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 #: Candidate (point, triangle) pairs examined at once; bounds memory to ~200 MB.
@@ -99,11 +100,11 @@ def closest_points(
     # Upper bound: the exact distance to the triangles around the nearest vertex (much
     # tighter than the distance to the vertex itself, so fewer candidates below).
     nearest = used[cKDTree(vertices[used]).query(points)[1]]
-    order = np.argsort(faces.ravel(), kind="stable")
-    start = np.searchsorted(faces.ravel()[order], nearest)
-    count = np.searchsorted(faces.ravel()[order], nearest, side="right") - start
-    ring_query = np.repeat(np.arange(n), count)
-    ring = order[np.repeat(start - np.cumsum(count) + count, count) + np.arange(count.sum())] // 3
+    incident = sp.csr_matrix(
+        (np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))),
+        shape=(len(vertices), len(faces)),
+    )
+    ring_query, ring = incident[nearest].nonzero()
     ring_point = closest_on_triangles(points[ring_query], *np.swapaxes(corners[ring], 0, 1))
     ring_dist = np.linalg.norm(points[ring_query] - ring_point, axis=1)
     d0 = np.full(n, np.inf)

@@ -106,18 +106,13 @@ def run_partition(
     from perfcap.fit import load_fit
     from perfcap.hull import read_hull
     from perfcap.model import load_model
-    from perfcap.partition import observed_motion, partition_frame, save_targets
+    from perfcap.partition import frame_options, observed_motion, partition_frame, save_targets
 
     tm = load_model(model)
     prev = load_fit(previous, tm.n_vertices)["vertices"]
     motion = None
-    options = dict(params)
     if before_previous is not None:
         motion = observed_motion(prev, load_fit(before_previous, tm.n_vertices)["vertices"])
-    else:
-        # The first tracked frame: how far the subject moved since the reference is not
-        # known, so no distance can be called implausible.
-        options["distance_factor"] = None
     h = read_hull(hull)
     targets = partition_frame(
         h.vertices,
@@ -127,7 +122,7 @@ def run_partition(
         mean_edge=tm.mean_edge,
         motion=motion,
         frame=frame,
-        **options,
+        **frame_options(params, motion),
     )
     save_targets(out, targets)
     groups = np.bincount(targets["group"], minlength=3)

@@ -708,7 +708,12 @@ def allowed_parts(part_adjacency: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def e_step(
-    pm: PatchModel, state: TrackState, targets: Targets, sigma: float, opts: TrackOptions
+    pm: PatchModel,
+    state: TrackState,
+    targets: Targets,
+    sigma: float,
+    opts: TrackOptions,
+    predictions: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Assignments:
     """Soft assignments of targets to patches (Cagniart et al. 2010, with the partition).
 
@@ -725,12 +730,14 @@ def e_step(
     targets : Targets
     sigma : float, metres
     opts : TrackOptions
+    predictions : (positions, normals), optional
+        :func:`own_predictions` of ``state`` if already computed.
 
     Returns
     -------
     Assignments
     """
-    positions, normals = own_predictions(pm, state)
+    positions, normals = own_predictions(pm, state) if predictions is None else predictions
     n, V = len(targets), len(positions)
     k = min(opts.neighbours, candidate_count(sigma, pm.mean_edge), V)
     dist, idx = cKDTree(positions).query(targets.points, k=k, distance_upper_bound=3.0 * sigma)
@@ -1153,9 +1160,10 @@ def normal_equations(
         pair += scale * Hkl
         gp += scale * group_sum(ends, np.concatenate([gk, gl]), Np)
 
+    # Every vertex as its own patch predicts it: the data and silhouette residuals' x.
+    positions = own_predictions(pm, state)[0]
     if len(assign) and opts.lambda_d > 0:
         c = assign.weight
-        positions = own_predictions(pm, state)[0]
         x = positions[assign.vertex]
         d = x - pm.centres[assign.patch] - state.t[assign.patch]
         r = x - targets.points[assign.target]
@@ -1176,7 +1184,6 @@ def normal_equations(
         vertex, offset, direction, weight, rim_weight = silhouette
         if len(vertex):
             patch = pm.patch[vertex]
-            positions = own_predictions(pm, state)[0]
             d = positions[vertex] - pm.centres[patch] - state.t[patch]
             # A pure point-to-plane residual along the image-space descent direction.
             r = offset[:, None] * direction
@@ -1397,20 +1404,20 @@ def fit_frame(
         t0 = time.perf_counter()
         stiff = max(opts.stiffness_start * opts.stiffness_decay**it, 1.0)
         it_opts = replace(opts, lambda_r=opts.lambda_r * stiff) if stiff > 1.0 else opts
-        assign = e_step(pm, state, targets, sigma, opts)
+        predictions = own_predictions(pm, state)
+        assign = e_step(pm, state, targets, sigma, opts, predictions)
         if it == 0 and len(assign) == 0 and init.prior is not None:
             # The extrapolated start sees no target: fall back to the previous fit.
             state = init.without_prior().copy()
-            assign = e_step(pm, state, targets, sigma, opts)
+            predictions = own_predictions(pm, state)
+            assign = e_step(pm, state, targets, sigma, opts, predictions)
         t1 = time.perf_counter()
         timings["e_step"] += t1 - t0
         if len(assign) == 0:
             break
         silhouette = None
         if use_silhouettes:
-            silhouette = outside_residuals(
-                fields, *own_predictions(pm, state), scale_px=opts.silhouette_px
-            )
+            silhouette = outside_residuals(fields, *predictions, scale_px=opts.silhouette_px)
         t15 = time.perf_counter()
         timings["silhouette"] += t15 - t1
         H, g, energy = normal_equations(pm, state, targets, assign, it_opts, bone_term, silhouette)

@@ -184,3 +184,19 @@ def test_vertices_outside_the_image_are_left_alone():
     assert np.all(pixels[:, 0] <= camera.width - 0.5)
     # Inside the image the inflation is still seen: 2 cm at 3 m is ~5 px.
     assert np.median(offset) == pytest.approx(0.02, abs=0.006)
+
+
+def test_bad_silhouette_options_are_named(capsys):
+    """Library and command line name the key of a bad silhouette-term setting."""
+    from perfcap.cli import main
+    from perfcap.errors import InputError
+
+    with pytest.raises(InputError, match=r"^track\.lambda_s: must be finite and >= 0$"):
+        tr.TrackOptions(lambda_s=-1.0)
+    with pytest.raises(InputError, match=r"^track\.silhouette_px: must be > 0$"):
+        tr.TrackOptions(silhouette_px=0.0)
+    assert main(["track", "nowhere", "--frame", "1", "--set", "silhouette_px=0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        "perfcap: error: track.silhouette_px: 0 is less than or equal to the minimum of 0"
+    )

@@ -189,9 +189,9 @@ def cmd_track(args: argparse.Namespace) -> int:
     from perfcap.stages import run_track
 
     configure()
+    params = _stage_params("track", args.set)  # a bad setting needs no dataset to report
     res = _results(args)
     before = _previous_frames(args)
-    params = _stage_params("track", args.set)
     out = _frame_file(res / "fit", args.frame, ".npz")
     status = run_track(
         res / "model.npz",

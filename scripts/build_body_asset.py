@@ -47,6 +47,18 @@ What it derives
   edge collapse without optimal placement, so every kept vertex is an original vertex;
   ``track_index`` maps each decimated vertex to its original index.
 
+* Shape space (``src/perfcap/assets/shape_space.npz``, read by :mod:`perfcap.shape`).
+  The base mesh and every non-empty macro target as dense displacements of the body
+  vertices in world axes (metres, +Z up, before any floor shift): the six
+  ``<race>-<gender>-young`` targets and the 16 non-empty
+  ``universal-<gender>-young-<muscle>-<weight>`` targets, with the displacement of the
+  15 joints that each target causes (the joint cubes move with the mesh, and a cube
+  centre is a mean of vertices, so joint positions are linear in the targets too).
+  MakeHuman's blending of these (three-way piecewise-linear slider weights) is done at
+  run time by :func:`perfcap.shape.target_coefficients`. The ``helper-skirt`` and
+  ``helper-hair`` groups come along (vertices, outward triangles, displacements) so that
+  a synthetic subject can be dressed; they are not part of the tracking body.
+
 Run ``python scripts/build_body_asset.py`` from the repository root; the output is the
 same bytes for the same input (no randomness, fixed zip timestamps).
 """
@@ -71,6 +83,8 @@ from perfcap.skeleton import JOINT_NAMES, N_JOINTS, PART_NAMES, parts_from_weigh
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_MAKEHUMAN = REPO_ROOT.parent / "shared" / "data" / "makehuman"
 DEFAULT_OUT = REPO_ROOT / "src" / "perfcap" / "assets" / "body.npz"
+SHAPE_OUT_NAME = "shape_space.npz"
+"""File name of the shape-space asset, written next to ``body.npz``."""
 
 N_BODY = 13380
 """Vertices 0..13379 of base.obj form the body surface (group ``body``)."""
@@ -87,6 +101,12 @@ BUILD_TARGETS: dict[str, tuple[str, float]] = {
     "slim": ("averagemuscle-minweight", 1.0),
 }
 """Build name -> (``<muscle>-<weight>`` suffix of the universal targets, strength)."""
+
+LEVELS = ("min", "average", "max")
+"""The three MakeHuman slider levels of muscle and weight."""
+
+HELPER_GROUPS = ("skirt", "hair")
+"""Helper geometry shipped with the shape space (obj groups ``helper-<name>``)."""
 
 JOINT_SOURCES: dict[str, tuple[str, str]] = {
     "pelvis": ("pelvis.L", "head"),  # joint-pelvis cube = hip centre (= tail of ``root``)
@@ -494,6 +514,95 @@ def build_asset(makehuman: Path, verbose: bool = True) -> dict[str, np.ndarray]:
     return arrays
 
 
+def shape_target_files(makehuman: Path) -> list[Path]:
+    """Every non-empty macro target of the shape space, in the asset's order.
+
+    The six race-gender targets (race-major), then the universal targets gender-major,
+    muscle and weight in :data:`LEVELS` order, without ``averagemuscle-averageweight``
+    (an empty file: the average build is the base of the universal targets).
+    """
+    tdir = makehuman / "targets"
+    files = [tdir / f"{race}-{gender}-young.target.gz" for race in RACES for gender in GENDERS]
+    for gender in GENDERS:
+        for muscle in LEVELS:
+            for weight in LEVELS:
+                if muscle == weight == "average":
+                    continue
+                name = f"universal-{gender}-young-{muscle}muscle-{weight}weight.target.gz"
+                files.append(tdir / name)
+    return files
+
+
+def group_vertices(groups: dict[str, list[list[int]]], name: str) -> np.ndarray:
+    """Sorted distinct vertex indices of one obj group."""
+    return np.unique(np.concatenate([np.asarray(p) for p in groups[name]]))
+
+
+def build_shape_space(makehuman: Path, faces: np.ndarray, verbose: bool = True) -> dict:
+    """The arrays of ``shape_space.npz`` (module docstring).
+
+    Parameters
+    ----------
+    makehuman : Path
+        Folder with ``base.obj``, ``targets/`` and ``rig.default.json``.
+    faces : (F, 3) int
+        The body's outward triangles (from :func:`build_asset`), used to check that the
+        default mix of the targets reproduces the ``average`` build.
+    verbose : bool
+        Print a summary.
+
+    Returns
+    -------
+    dict[str, ndarray]
+        ``base_vertices (13380, 3)``, ``base_joints (15, 3)``, ``target_names (T,)``,
+        ``target_vertices (T, 13380, 3)``, ``target_joints (T, 15, 3)`` and, per helper
+        group, ``<name>_vertices (n, 3)``, ``<name>_faces (m, 3)``, ``<name>_targets
+        (T, n, 3)``; float32 metres, +Z up, no floor shift.
+    """
+    say = print if verbose else (lambda *a, **k: None)
+    base, groups = read_obj(makehuman / "base.obj")
+    rig = json.loads((makehuman / "rig.default.json").read_text())
+    world = obj_to_world(base)
+    base_joints = joint_positions(rig, world, cube_centres(world, groups))
+    helpers = {name: group_vertices(groups, f"helper-{name}") for name in HELPER_GROUPS}
+    names, deltas, joint_deltas = [], [], []
+    for path in shape_target_files(makehuman):
+        index, delta = read_target(path)
+        if index.size == 0:
+            raise ValueError(f"{path}: empty target where the shape space expects one")
+        moved = base.copy()
+        np.add.at(moved, index, delta)
+        moved_world = obj_to_world(moved)
+        joints = joint_positions(rig, moved_world, cube_centres(moved_world, groups))
+        names.append(path.name.removesuffix(".target.gz"))
+        deltas.append(moved_world - world)
+        joint_deltas.append(joints - base_joints)
+    deltas = np.asarray(deltas)
+    arrays: dict[str, np.ndarray] = {
+        "base_vertices": world[:N_BODY].astype(np.float32),
+        "base_joints": base_joints.astype(np.float32),
+        "target_names": np.asarray(names, dtype=np.str_),
+        "target_vertices": deltas[:, :N_BODY].astype(np.float32),
+        "target_joints": np.asarray(joint_deltas).astype(np.float32),
+    }
+    for name, index in helpers.items():
+        # Helper polygons re-indexed to the group's own vertices, fan-triangulated, outward.
+        remap = np.full(N_OBJ, -1, dtype=np.int64)
+        remap[index] = np.arange(index.size)
+        tris = remap[triangulate(groups[f"helper-{name}"])]
+        arrays[f"{name}_vertices"] = world[index].astype(np.float32)
+        arrays[f"{name}_faces"] = tris.astype(np.int32)
+        arrays[f"{name}_targets"] = deltas[:, index].astype(np.float32)
+    # The default adult (1/6 of each race-gender target) must be the average build.
+    default = world[:N_BODY] + deltas[:6, :N_BODY].sum(axis=0) / 6.0
+    check_mesh(default, faces, "shape space default")
+    say(
+        f"shape space: {len(names)} targets, helpers "
+        + ", ".join(f"{n} {len(i)} vertices" for n, i in helpers.items())
+    )
+    return arrays
+
+
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """Write a compressed npz deterministically (sorted members, fixed timestamps)."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -518,8 +627,12 @@ def main(argv: list[str] | None = None) -> int:
     if not (args.makehuman / "base.obj").is_file():
         print(f"error: {args.makehuman / 'base.obj'}: missing", file=sys.stderr)
         return 2
-    write_npz(args.out, build_asset(args.makehuman))
+    arrays = build_asset(args.makehuman)
+    write_npz(args.out, arrays)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB)")
+    shape_out = args.out.with_name(SHAPE_OUT_NAME)
+    write_npz(shape_out, build_shape_space(args.makehuman, arrays["faces"].astype(np.int64)))
+    print(f"wrote {shape_out} ({shape_out.stat().st_size / 1e6:.2f} MB)")
     return 0
 
 

@@ -28,6 +28,13 @@ synth:
   fps: 30.0
   speed: 1.0
   build: average
+  shape: null
+  clothing: []
+  weight_smoothing: 0
+  start: 0
+  heading: 0.0
+  up: "+z"
+  model: true
   rig: ring
   cameras: 8
   radius: 3.5

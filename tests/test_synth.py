@@ -161,3 +161,47 @@ def test_cmu_clip_through_synth(tmp_path: Path):
     assert joints[:, 2, 2].min() > 1.4
     with pytest.raises(InputError, match="bvh_start 99999 is past the clip"):
         write_synthetic_dataset(tmp_path / "x", params(motion="bvh", bvh=str(bvh), bvh_start=99999))
+
+
+def test_a_dressed_shaped_subject_in_a_y_up_world_without_model(tmp_path: Path):
+    from perfcap.io import read_mesh
+    from perfcap.render import overlap_error, render_silhouette
+    from perfcap.shape import Shape, shaped_body, standing_height
+
+    shape = {"gender": 0.1, "stature": 1.58, "thigh": 1.1}
+    out = tmp_path / "dressed"
+    p = params(frames=2, width=320, height=240, clothing=["skirt"], up="+y")
+    p.update(shape=shape, model=False)
+    write_synthetic_dataset(out, p, name="dressed")
+    ds = open_dataset(out)
+    assert ds.up == "+y" and not ds.has_model()
+    v, f, _ = read_mesh(out / "groundtruth" / "meshes" / "000000.ply")
+    body = shaped_body(Shape(**shape), "full")
+    assert len(v) == len(body.vertices) + 720  # the skirt is part of the surface
+    # +Y is up: the subject's height lies along y, its ankles at their rest height.
+    assert np.ptp(v[:, 1]) == pytest.approx(standing_height(body), abs=0.1)
+    ankles = ds.groundtruth_joints()[1][0][[11, 14]]
+    np.testing.assert_allclose(ankles[:, 1], body.joints[11, 2], atol=0.01)
+    parts = np.load(out / "groundtruth" / "mesh_parts.npy")
+    assert len(parts) == len(v)
+    # The written cameras see the written ground truth where the silhouettes are.
+    for cam in ds.cameras:
+        assert overlap_error(render_silhouette(cam, v, f), ds.silhouette(cam.name, 0)) < 0.5
+
+
+def test_start_heading_and_smoothed_weights(tmp_path: Path):
+    from perfcap.synth import make_sequence
+
+    base = make_sequence(params(frames=12, motion="kick"))
+    later = make_sequence(params(frames=4, motion="kick", start=8))
+    np.testing.assert_allclose(later.joints, base.joints[8:12], atol=1e-9)
+    turned = make_sequence(params(frames=1, heading=90.0))
+    straight = make_sequence(params(frames=1))
+    # 90 degrees about +Z: (x, y) -> (-y, x).
+    np.testing.assert_allclose(turned.joints[0][:, 0], -straight.joints[0][:, 1], atol=1e-9)
+    np.testing.assert_allclose(turned.joints[0][:, 1], straight.joints[0][:, 0], atol=1e-9)
+    smooth = make_sequence(params(frames=1, weight_smoothing=4))
+    np.testing.assert_allclose(smooth.body.weights.sum(axis=1), 1.0, atol=1e-9)
+    moved = np.abs(smooth.body.weights - straight.body.weights).max(axis=1)
+    # Blend zones widen; the middle of each part keeps its weights.
+    assert 0.05 < np.mean(moved > 0.05) < 0.6

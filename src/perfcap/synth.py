@@ -1,9 +1,16 @@
 """Synthetic multi-view sequences with exact ground truth.
 
-A built-in body (:mod:`perfcap.body`) plays a motion (:mod:`perfcap.motion`), is
-filmed by a camera rig and rendered into silhouettes (:mod:`perfcap.render`),
-optionally degraded by noise; the result is written in the native dataset layout
-with the ground-truth joints and meshes, so every stage can be measured.
+A built-in body (:mod:`perfcap.body`, or any point of the shape space of
+:mod:`perfcap.shape`) plays a motion (:mod:`perfcap.motion`), is filmed by a camera rig
+and rendered into silhouettes (:mod:`perfcap.render`), optionally degraded by noise; the
+result is written in the native dataset layout with the ground-truth joints and meshes,
+so every stage can be measured.
+
+Several options exist to break the tracker's own assumptions: a subject dressed in the
+MakeHuman skirt or hair (rendered with the body, part of the ground-truth surface),
+ground-truth skinning weights smoothed away from the model's (``weight_smoothing``),
+first frames taken mid-clip (``start``), a heading, a world with +Y up, and datasets
+without the true model (``model: false``, so that the registration stage makes one).
 """
 
 from __future__ import annotations
@@ -27,12 +34,26 @@ from perfcap.dataset import (
 )
 from perfcap.errors import InputError
 from perfcap.io import atomic_output, write_mesh
+from perfcap.shape import Shape, helper_mesh, shaped_body
 
 logger = logging.getLogger("perfcap")
 
 RIGS = ("ring", "humaneva")
 FRAME_MARGIN = 0.08
 """Fraction of the half image kept free around the subject's bounding box."""
+
+BUILD_SHAPES: dict[str, Shape] = {
+    "average": Shape(),
+    "heavy": Shape(weight=1.0),
+    "slim": Shape(weight=0.0),
+}
+"""The shape-space point of each named build (identical bodies, see tests/test_shape.py)."""
+
+UP_ROTATIONS: dict[str, np.ndarray] = {
+    "+z": np.eye(3),
+    "+y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]),
+}
+"""World rotation of a written dataset, from the +Z-up synthetic world, per ``synth.up``."""
 
 
 def look_at(
@@ -207,11 +228,30 @@ class Sequence:
     rotations: np.ndarray
     motion: str
     fps: float
+    shape: Shape = Shape()
+    helpers: tuple[Body, ...] = ()
 
     def vertices(self, frame: int, body: Body | None = None) -> np.ndarray:
         """Posed vertices of ``body`` (default: the full-resolution one) at ``frame``."""
         b = self.body if body is None else body
         return skin(b.vertices, b.weights, b.joints, self.joints[frame], self.rotations[frame])
+
+    def surface(self, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The visible surface at ``frame``: the body and its helpers (clothing, hair).
+
+        Returns
+        -------
+        vertices : (V, 3) float64, metres
+        faces : (F, 3) int64
+        parts : (V,) int64
+            Part label of each vertex.
+        """
+        pieces = [self.body, *self.helpers]
+        vertices = [self.vertices(frame, b) for b in pieces]
+        offsets = np.cumsum([0] + [len(v) for v in vertices])
+        faces = np.concatenate([b.faces + o for b, o in zip(pieces, offsets, strict=False)])
+        parts = np.concatenate([b.labels for b in pieces])
+        return np.concatenate(vertices), faces, parts
 
 
 def make_motion_for(params: dict, rest_joints: np.ndarray):
@@ -244,24 +284,84 @@ def make_motion_for(params: dict, rest_joints: np.ndarray):
     return motion_lib.make_motion(params["motion"], rest_joints, n, fps=fps, speed=params["speed"])
 
 
+def subject_shape(params: dict) -> Shape:
+    """The shape-space point of a synth config: ``shape`` if given, else the build's."""
+    if params.get("shape"):
+        return Shape.from_dict(params["shape"])
+    if params["build"] not in BUILD_SHAPES:
+        load_body(params["build"])  # the one-line error naming the valid builds
+    return BUILD_SHAPES[params["build"]]
+
+
+def smooth_weights(weights: np.ndarray, faces: np.ndarray, passes: int) -> np.ndarray:
+    """Skinning weights averaged ``passes`` times over each vertex's mesh neighbours.
+
+    Widens every blend zone by about one edge per pass: ground truth skinned with these
+    moves differently from a model skinned with the original weights.
+
+    Parameters
+    ----------
+    weights : (V, 15) float
+    faces : (F, 3) int
+    passes : int
+
+    Returns
+    -------
+    (V, 15) float64
+        Rows summing to 1.
+    """
+    import scipy.sparse as sp
+
+    n = len(weights)
+    a = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    adj = sp.coo_matrix((np.ones(len(a)), (a[:, 0], a[:, 1])), shape=(n, n)).tocsr()
+    adj = ((adj + adj.T) > 0).astype(np.float64) + sp.identity(n, format="csr")
+    step = sp.diags(1.0 / np.asarray(adj.sum(axis=1)).ravel()) @ adj
+    out = np.asarray(weights, dtype=np.float64)
+    for _ in range(int(passes)):
+        out = step @ out
+    return out / out.sum(axis=1, keepdims=True)
+
+
 def make_sequence(params: dict) -> Sequence:
-    """Pose the built-in body with the configured motion.
+    """Pose the configured subject with the configured motion.
 
     Parameters
     ----------
     params : dict
-        The effective ``synth`` parameters (see config/README.md).
+        The effective ``synth`` parameters (see config/README.md): the subject comes
+        from ``shape`` (or ``build``), ``clothing`` and ``weight_smoothing``; the motion
+        from ``motion``, ``frames``, ``start`` and ``heading``.
 
     Returns
     -------
     Sequence
+        Joints and rotations of the frames ``start .. start + frames - 1`` of the clip,
+        turned by ``heading`` about the vertical through the origin (+Z up).
     """
-    body = load_body(params["build"], "full")
-    motion = make_motion_for(params, body.joints)
+    shape = subject_shape(params)
+    body = shaped_body(shape, "full")
+    helpers = tuple(helper_mesh(shape, name) for name in params.get("clothing") or ())
+    passes = int(params.get("weight_smoothing", 0))
+    if passes:
+        body = replace(body, weights=smooth_weights(body.weights, body.faces, passes))
+    start = int(params.get("start", 0))
+    clip_params = {**params, "frames": int(params["frames"]) + start}
+    motion = make_motion_for(clip_params, body.joints)
     joints, rotations = forward_kinematics(
-        body.joints, motion.local_rotations, motion.root_translation
+        body.joints, motion.local_rotations[start:], motion.root_translation[start:]
     )
-    return Sequence(body, joints, rotations, params["motion"], float(params["fps"]))
+    heading = np.deg2rad(float(params.get("heading", 0.0)))
+    if heading:
+        c, s = np.cos(heading), np.sin(heading)
+        turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        joints, rotations = joints @ turn.T, turn @ rotations
+    return Sequence(body, joints, rotations, params["motion"], float(params["fps"]), shape, helpers)
+
+
+def rotate_camera(camera: Camera, rotation: np.ndarray) -> Camera:
+    """The same camera in a world rotated by ``rotation`` (``X' = rotation @ X``)."""
+    return replace(camera, R=camera.R @ rotation.T)
 
 
 def write_synthetic_dataset(out: str | Path, params: dict, name: str = "synthetic") -> dict:
@@ -297,7 +397,9 @@ def write_synthetic_dataset(out: str | Path, params: dict, name: str = "syntheti
     out = Path(out)
     seq = make_sequence(params)
     n_frames = len(seq.joints)
-    verts = np.stack([seq.vertices(f) for f in range(n_frames)])
+    surfaces = [seq.surface(f) for f in range(n_frames)]
+    verts = np.stack([v for v, _, _ in surfaces])
+    faces, parts = surfaces[0][1], surfaces[0][2]
     t_pose = time.perf_counter() - start
     cameras = make_rig(
         params["rig"],
@@ -318,35 +420,55 @@ def write_synthetic_dataset(out: str | Path, params: dict, name: str = "syntheti
     if calib.get("pixels", 0) or calib.get("degrees", 0):
         rng = np.random.default_rng([int(params["seed"]), 7])
         written = perturb_cameras(cameras, calib.get("pixels", 0.0), calib.get("degrees", 0.0), rng)
-    write_cameras(out / "cameras.json", written)
+    # The subject is made and filmed in a +Z-up world; the files are in the asked one.
+    up = params.get("up", "+z")
+    world = UP_ROTATIONS[up]
+    write_cameras(out / "cameras.json", [rotate_camera(c, world) for c in written])
 
     t_render = t_write = 0.0
-    body = seq.body
     for f in range(n_frames):
         t0 = time.perf_counter()
-        masks = [render_silhouette(cam, verts[f], body.faces) for cam in cameras]
+        masks = [render_silhouette(cam, verts[f], faces) for cam in cameras]
         masks = apply_noise(masks, noise, f)
         t1 = time.perf_counter()
         for cam, mask in zip(cameras, masks, strict=True):
             if mask is not None:
                 write_silhouette(out / "silhouettes" / cam.name / f"{frame_name(f)}.png", mask)
-        write_mesh(out / "groundtruth" / "meshes" / f"{frame_name(f)}.ply", verts[f], body.faces)
+        write_mesh(
+            out / "groundtruth" / "meshes" / f"{frame_name(f)}.ply", verts[f] @ world.T, faces
+        )
         t_render += t1 - t0
         t_write += time.perf_counter() - t1
 
-    track = load_body(params["build"], "track")
-    model_verts = seq.vertices(0, track)
-    write_model(out / "model", model_verts, track.faces, seq.joints[0], track.weights)
-    write_groundtruth_joints(out, np.arange(n_frames), seq.joints)
+    if params.get("model", True):
+        # The true model: the tracking mesh of the subject's body, skinned by the model's
+        # own weights (not the smoothed ground-truth ones), in the first frame's pose.
+        track = shaped_body(seq.shape, "track")
+        model_verts = seq.vertices(0, track)
+        write_model(
+            out / "model",
+            model_verts @ world.T,
+            track.faces,
+            seq.joints[0] @ world.T,
+            track.weights,
+        )
+    write_groundtruth_joints(out, np.arange(n_frames), seq.joints @ world.T)
     with atomic_output(out / "groundtruth" / "mesh_parts.npy") as tmp, open(tmp, "wb") as fh:
-        np.save(fh, body.labels.astype(np.int8), allow_pickle=False)
+        np.save(fh, parts.astype(np.int8), allow_pickle=False)
+    body = seq.body
     made = {
         "generator": "perfcap.synth",
         "params": params,
-        "body": {"build": body.build, "vertices": len(body.vertices), "faces": len(body.faces)},
-        "cameras_true": [c.to_dict() for c in cameras],
+        "body": {
+            "build": body.build,
+            "shape": seq.shape.to_dict(),
+            "clothing": [h.build for h in seq.helpers],
+            "vertices": len(verts[0]),
+            "faces": len(faces),
+        },
+        "cameras_true": [rotate_camera(c, world).to_dict() for c in cameras],
     }
-    write_dataset_json(out, name, (0, n_frames - 1), float(params["fps"]), "+z", synthetic=made)
+    write_dataset_json(out, name, (0, n_frames - 1), float(params["fps"]), up, synthetic=made)
     total = time.perf_counter() - start
     timings = {"pose": t_pose, "render": t_render, "write": t_write, "total": total}
     logger.info(

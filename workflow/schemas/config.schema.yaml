@@ -85,6 +85,27 @@ $defs:
       energy_jump: {type: number, exclusiveMinimum: 0}
       lambda_s: {type: number, minimum: 0}
       silhouette_px: {type: number, exclusiveMinimum: 0}
+  shape:
+    type: object
+    additionalProperties: false
+    properties:
+      gender: {type: number, minimum: 0, maximum: 1}
+      muscle: {type: number, minimum: 0, maximum: 1}
+      weight: {type: number, minimum: 0, maximum: 1}
+      stature: {type: [number, "null"], minimum: 1.2, maximum: 2.2}
+      torso: {type: number, minimum: 0.7, maximum: 1.3}
+      head: {type: number, minimum: 0.7, maximum: 1.3}
+      shoulders: {type: number, minimum: 0.7, maximum: 1.3}
+      hips: {type: number, minimum: 0.7, maximum: 1.3}
+      upper_arm: {type: number, minimum: 0.7, maximum: 1.3}
+      forearm: {type: number, minimum: 0.7, maximum: 1.3}
+      thigh: {type: number, minimum: 0.7, maximum: 1.3}
+      shin: {type: number, minimum: 0.7, maximum: 1.3}
+      race:
+        type: array
+        items: {type: number, minimum: 0, maximum: 1}
+        minItems: 3
+        maxItems: 3
   synth:
     type: object
     additionalProperties: false
@@ -94,6 +115,19 @@ $defs:
       fps: {type: number, exclusiveMinimum: 0}
       speed: {type: number, exclusiveMinimum: 0}
       build: {type: string, minLength: 1}
+      shape:
+        oneOf:
+          - type: "null"
+          - $ref: "#/$defs/shape"
+      clothing:
+        type: array
+        items: {type: string, enum: [skirt, hair]}
+        uniqueItems: true
+      weight_smoothing: {type: integer, minimum: 0}
+      start: {type: integer, minimum: 0}
+      heading: {type: number}
+      up: {type: string, enum: ["+z", "+y"]}
+      model: {type: boolean}
       rig: {type: string, enum: [ring, humaneva]}
       cameras: {type: integer, minimum: 1}
       radius: {type: number, exclusiveMinimum: 0}
@@ -155,6 +189,13 @@ properties:
       fps: 30.0
       speed: 1.0
       build: average
+      shape: null
+      clothing: []
+      weight_smoothing: 0
+      start: 0
+      heading: 0.0
+      up: "+z"
+      model: true
       rig: ring
       cameras: 8
       radius: 3.5

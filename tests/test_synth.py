@@ -192,7 +192,7 @@ def test_a_dressed_shaped_subject_in_a_y_up_world_without_model(tmp_path: Path):
 def test_start_heading_and_smoothed_weights(tmp_path: Path):
     from perfcap.synth import make_sequence
 
-    base = make_sequence(params(frames=12, motion="kick"))
+    base = make_sequence(params(frames=300, motion="kick"))
     later = make_sequence(params(frames=4, motion="kick", start=8))
     np.testing.assert_allclose(later.joints, base.joints[8:12], atol=1e-9)
     turned = make_sequence(params(frames=1, heading=90.0))

@@ -200,20 +200,41 @@ def target_coefficients(shape: Shape) -> np.ndarray:
     return np.asarray(out)
 
 
-def macro_shape(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
-    """Full-resolution body vertices and joints of the macro shape, unshifted.
+def macro_shape(shape: Shape, index: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Body vertices and joints of the macro shape, unshifted.
+
+    Parameters
+    ----------
+    shape : Shape
+    index : (n,) int, optional
+        Full-mesh vertices to compute (default all 13380).
 
     Returns
     -------
-    vertices : (13380, 3) float64, metres
+    vertices : (n, 3) float64, metres
         World axes of the asset (+Z up), before the floor shift.
     joints : (15, 3) float64, metres
     """
     space = _space()
     c = target_coefficients(shape)
-    vertices = space["base_vertices"] + np.tensordot(c, space["target_vertices"], axes=1)
+    if index is None:
+        base, targets = space["base_vertices"], space["target_vertices"]
+    else:
+        base, targets = _subspace(index.tobytes())
+    vertices = base + np.tensordot(c, targets, axes=1)
     joints = space["base_joints"] + np.tensordot(c, space["target_joints"], axes=1)
     return vertices.astype(np.float64), joints.astype(np.float64)
+
+
+@lru_cache(maxsize=4)
+def _subspace(index_bytes: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """Base vertices and targets of a vertex subset (keyed by the index's bytes), cached:
+    the registration evaluates the same subset hundreds of times."""
+    index = np.frombuffer(index_bytes, dtype=np.intp)
+    space = _space()
+    base = np.ascontiguousarray(space["base_vertices"][index], dtype=np.float64)
+    targets = np.ascontiguousarray(space["target_vertices"][:, index], dtype=np.float64)
+    return base, targets
 
 
 # --------------------------------------------------------------------------- proportions
@@ -314,14 +335,47 @@ def _place(vertices: np.ndarray, joints: np.ndarray, floor: float) -> np.ndarray
     return np.array([-joints[0, 0], -joints[0, 1], -floor])
 
 
-def _shaped(shape: Shape, extra: np.ndarray | None = None):
-    """Full-resolution shaped vertices and joints, plus ``extra`` points moved alike.
+@lru_cache(maxsize=1)
+def _full_weights() -> np.ndarray:
+    """The full mesh's skinning weights (float64, read-only, shared)."""
+    weights = load_body("average", "full").weights
+    weights.setflags(write=False)
+    return weights
+
+
+@lru_cache(maxsize=4)
+def _subset_weights(index_bytes: bytes) -> np.ndarray:
+    """Skinning weights of a vertex subset (keyed by the index's bytes), cached."""
+    return _full_weights()[np.frombuffer(index_bytes, dtype=np.intp)]
+
+
+#: Full-mesh vertices that can be a body's lowest or highest point (soles and crown),
+#: so that a subset of the mesh is placed and scaled exactly like the whole.
+EXTREME_CANDIDATES = 200
+
+
+@lru_cache(maxsize=1)
+def _extremes() -> np.ndarray:
+    """Indices of the :data:`EXTREME_CANDIDATES` lowest and highest full-mesh vertices
+    of the default body (the soles' and the crown's regions for every shape)."""
+    z = load_body("average", "full").vertices[:, 2]
+    order = np.argsort(z)
+    return np.unique(np.concatenate([order[:EXTREME_CANDIDATES], order[-EXTREME_CANDIDATES:]]))
+
+
+def _shaped(shape: Shape, extra=None, index: np.ndarray | None = None):
+    """Shaped vertices (all, or the full-mesh ``index``) and joints, plus ``extra``
+    points moved alike.
 
     ``extra`` is ``((n, 3) points, (n, 15) weights)`` in macro-shape coordinates (helper
-    geometry); returns ``(vertices, joints, extra_points or None)``.
+    geometry); returns ``(vertices, joints, extra_points or None)``. With ``index``, the
+    floor and the height come from the vertices that can be extreme (:func:`_extremes`).
     """
-    vertices, joints = macro_shape(shape)
-    weights = load_body("average", "full").weights
+    weights = _full_weights()
+    subset = None if index is None else np.concatenate([index, _extremes()]).astype(np.intp)
+    vertices, joints = macro_shape(shape, subset)
+    if subset is not None:
+        weights = _subset_weights(subset.tobytes())
     shift = _place(vertices, joints, vertices[:, 2].min())
     vertices, joints = vertices + shift, joints + shift
     points = None if extra is None else extra[0] + shift
@@ -339,6 +393,8 @@ def _shaped(shape: Shape, extra: np.ndarray | None = None):
         vertices_s, new_joints = vertices_s * factor, new_joints * factor
         if points is not None:
             points = points * factor
+    if index is not None:
+        vertices_s = vertices_s[: len(index)]
     return vertices_s, new_joints, points
 
 
@@ -357,10 +413,9 @@ def shaped_body(shape: Shape, resolution: str = "track") -> Body:
     Body
         ``build`` is ``"shape"``.
     """
-    template = load_body("average", resolution)
-    vertices, joints, _ = _shaped(shape)
-    if resolution == "track":
-        vertices = vertices[_space_track_index()]
+    template = _template(resolution)
+    index = _space_track_index() if resolution == "track" else None
+    vertices, joints, _ = _shaped(shape, index=index)
     return Body(
         vertices=vertices,
         faces=template.faces,
@@ -370,6 +425,15 @@ def shaped_body(shape: Shape, resolution: str = "track") -> Body:
         build="shape",
         resolution=resolution,
     )
+
+
+@lru_cache(maxsize=2)
+def _template(resolution: str) -> Body:
+    """Faces, weights and labels of a resolution (shared by every shape, read-only)."""
+    body = load_body("average", resolution)
+    for a in (body.faces, body.weights, body.labels):
+        a.setflags(write=False)
+    return body
 
 
 def _space_track_index() -> np.ndarray:
@@ -428,7 +492,7 @@ def helper_mesh(shape: Shape, name: str) -> Body:
     c = target_coefficients(shape)
     points = space[f"{name}_vertices"] + np.tensordot(c, space[f"{name}_targets"], axes=1)
     vertices, _ = macro_shape(shape)
-    weights = helper_weights(points, vertices, load_body("average", "full").weights)
+    weights = helper_weights(points, vertices, _full_weights())
     _, joints, moved = _shaped(shape, (points.astype(np.float64), weights))
     return Body(
         vertices=moved,

@@ -14,6 +14,11 @@ out of a camera's field of view is not evidence against them.
 
 The distance fields are computed once per frame from the masks with OpenCV's exact
 Euclidean distance transform, on the silhouette's bounding box plus a margin.
+
+The opposite direction, for registration (:mod:`perfcap.register`), where the model's
+shape is still unknown and may be too thin: :func:`uncovered_residuals` pulls the model's
+own outline out to the observed silhouette's outer contour wherever that contour is not
+covered by the rendered model. Together the two terms are a two-sided contour distance.
 """
 
 from __future__ import annotations
@@ -92,6 +97,61 @@ def distance_field(camera, mask: np.ndarray, margin: float = 0.1) -> DistanceFie
     return DistanceField(
         camera=camera, origin=np.array([x0, y0]), channels=np.stack([distance, gu, gv])
     )
+
+
+def projection_jacobian(camera, points: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """Derivative of a camera's pixel coordinates w.r.t. world points.
+
+    Central differences of :meth:`perfcap.cameras.Camera.project`, so exact for any lens
+    model (distortion included) to the step's second order.
+
+    Parameters
+    ----------
+    camera : perfcap.cameras.Camera
+    points : (n, 3) float, metres
+    depth : (n,) float, metres
+        Their depths (sets the step, 1e-4 of the depth).
+
+    Returns
+    -------
+    (n, 2, 3) float
+        Pixels per metre.
+    """
+    h = 1e-4 * np.asarray(depth, dtype=np.float64)
+    jac = np.empty((len(points), 2, 3))
+    for a in range(3):
+        step = np.zeros(3)
+        step[a] = 1.0
+        plus = camera.project(points + h[:, None] * step)[0]
+        minus = camera.project(points - h[:, None] * step)[0]
+        jac[:, :, a] = (plus - minus) / (2.0 * h[:, None])
+    return jac
+
+
+def outer_contour(mask: np.ndarray, spacing: float = 1.0) -> np.ndarray:
+    """Pixels on the outer boundary of a silhouette's components (holes left out).
+
+    Parameters
+    ----------
+    mask : (H, W) bool
+    spacing : float
+        Keep about one contour pixel per ``spacing`` pixels of length.
+
+    Returns
+    -------
+    (n, 2) float
+        ``(u, v)`` of boundary pixels (inside the silhouette).
+    """
+    import cv2
+
+    contours, _ = cv2.findContours(
+        np.ascontiguousarray(mask, dtype=np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
+    )
+    if not contours:
+        return np.zeros((0, 2))
+    points = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float64)
+    step = max(int(round(spacing)), 1)
+    return points[::step]
 
 
 def distance_fields(cameras: Sequence, masks: Sequence) -> list[DistanceField]:
@@ -234,15 +294,7 @@ def outside_residuals(
             continue
         rim, x, rho, w = rim[out], x[out], rho[out], w[out]
         grad = grad[out] / length[out, None]
-        # Central differences of the projection: exact for any lens model.
-        h = 1e-4 * depth[front][out]
-        jac = np.empty((len(x), 2, 3))
-        for a in range(3):
-            step = np.zeros(3)
-            step[a] = 1.0
-            plus = camera.project(x + h[:, None] * step)[0]
-            minus = camera.project(x - h[:, None] * step)[0]
-            jac[:, :, a] = (plus - minus) / (2.0 * h[:, None])
+        jac = projection_jacobian(camera, x, depth[front][out])
         dr = np.einsum("nia,ni->na", jac, grad)
         rate = np.linalg.norm(dr, axis=1)
         ok = rate > 1e-9  # J_u^T g is ~ focal / depth for a unit g off the ray
@@ -259,3 +311,92 @@ def outside_residuals(
         np.concatenate(weights),
         rim_weight,
     )
+
+
+def uncovered_residuals(
+    cameras: Sequence,
+    contours: Sequence[np.ndarray],
+    positions: np.ndarray,
+    normals: np.ndarray,
+    faces: np.ndarray,
+    scale_px: float = 2.0,
+    gate_px: float = 50.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Linearised residuals pulling the model's outline out to uncovered silhouette contour.
+
+    In each view the model is rendered; every observed outer-contour pixel ``p`` that the
+    rendering does not cover is paired with the nearest model vertex on the rendered
+    outline (a rim vertex within a pixel of the rendering's boundary), and
+    its pixel offset ``e = u(x) - p`` becomes a metric residual ``s + m . dx`` with
+    ``s = |e| / |J_u^T g|`` and ``m = J_u^T g / |J_u^T g|`` (``g = e / |e|``): moving the
+    vertex by ``-s m`` brings its projection onto ``p`` to first order.
+
+    Parameters
+    ----------
+    cameras : sequence of Camera
+    contours : sequence of (n_i, 2) float
+        Observed outer contours (:func:`outer_contour`), one per camera.
+    positions : (V, 3) float, metres
+    normals : (V, 3) float
+    faces : (F, 3) int
+        The model's triangles, for its rendering.
+    scale_px : float
+        Cauchy scale of the weight ``1 / (1 + (|e| / scale_px)^2)``.
+    gate_px : float
+        Pairs farther apart are dropped (a foreground blob far from the subject).
+
+    Returns
+    -------
+    vertex : (m,) int
+    offset : (m,) float, metres
+    direction : (m, 3) float
+    weight : (m,) float
+    """
+    import cv2
+    from scipy.spatial import cKDTree
+
+    from perfcap.render import render_silhouette
+
+    out = ([], [], [], [])
+    for camera, contour in zip(cameras, contours, strict=True):
+        if len(contour) == 0:
+            continue
+        rendered = render_silhouette(camera, positions, faces)
+        ci = contour.astype(np.intp)
+        uncovered = contour[~rendered[ci[:, 1], ci[:, 0]]]
+        if len(uncovered) == 0:
+            continue
+        rim, _ = rim_vertices(camera, positions, normals)
+        pixels, depth = camera.project(positions[rim])
+        size = np.array([camera.width, camera.height])
+        ok = (depth > 0) & np.all((pixels >= 0) & (pixels <= size - 1), axis=1)
+        rim, pixels, depth = rim[ok], pixels[ok], depth[ok]
+        if len(rim) == 0:
+            continue
+        # The outline: a band of a pixel either side of the rendering's boundary.
+        kernel = np.ones((3, 3), np.uint8)
+        r8 = rendered.astype(np.uint8)
+        band = cv2.dilate(r8, kernel) > cv2.erode(r8, kernel)
+        pi = np.rint(pixels).astype(np.intp)
+        on_outline = band[pi[:, 1], pi[:, 0]]
+        rim, pixels, depth = rim[on_outline], pixels[on_outline], depth[on_outline]
+        if len(rim) == 0:
+            continue
+        dist, nearest = cKDTree(pixels).query(uncovered, distance_upper_bound=gate_px)
+        hit = np.isfinite(dist) & (dist > 1e-9)
+        if not np.any(hit):
+            continue
+        nearest, dist, target = nearest[hit], dist[hit], uncovered[hit]
+        e = pixels[nearest] - target
+        g = e / dist[:, None]
+        jac = projection_jacobian(camera, positions[rim[nearest]], depth[nearest])
+        dr = np.einsum("nia,ni->na", jac, g)
+        rate = np.linalg.norm(dr, axis=1)
+        ok = rate > 1e-9
+        out[0].append(rim[nearest][ok])
+        out[1].append(dist[ok] / rate[ok])
+        out[2].append(dr[ok] / rate[ok, None])
+        out[3].append(1.0 / (1.0 + (dist[ok] / scale_px) ** 2))
+    if not out[0]:
+        return np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)), np.zeros(0)
+    return tuple(np.concatenate(x) for x in out)

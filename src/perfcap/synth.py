@@ -42,6 +42,9 @@ RIGS = ("ring", "humaneva")
 FRAME_MARGIN = 0.08
 """Fraction of the half image kept free around the subject's bounding box."""
 
+MID_CLIP_FRAMES = 300
+"""A clip started mid-way (``start > 0``) is made at least this long, then cut."""
+
 BUILD_SHAPES: dict[str, Shape] = {
     "average": Shape(),
     "heavy": Shape(weight=1.0),
@@ -346,10 +349,16 @@ def make_sequence(params: dict) -> Sequence:
     if passes:
         body = replace(body, weights=smooth_weights(body.weights, body.faces, passes))
     start = int(params.get("start", 0))
-    clip_params = {**params, "frames": int(params["frames"]) + start}
+    # Looping clips fit whole cycles (and the walk whole laps) into their length; a clip
+    # long enough keeps a mid-clip frame at the motion's natural pace.
+    length = int(params["frames"]) + start
+    if start:
+        length = max(length, MID_CLIP_FRAMES)
+    clip_params = {**params, "frames": length}
     motion = make_motion_for(clip_params, body.joints)
+    stop = start + int(params["frames"])
     joints, rotations = forward_kinematics(
-        body.joints, motion.local_rotations[start:], motion.root_translation[start:]
+        body.joints, motion.local_rotations[start:stop], motion.root_translation[start:stop]
     )
     heading = np.deg2rad(float(params.get("heading", 0.0)))
     if heading:

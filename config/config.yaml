@@ -110,3 +110,25 @@ track:
   retry: true
   lambda_s: 30.0
   silhouette_px: 2.0
+
+# First-frame registration of the built-in body, for datasets without a model/ folder.
+register:
+  frame: null
+  search_px_per_edge: 1.0
+  headings: 12
+  pitches: [0.0, 20.0, 40.0, 60.0, 80.0]
+  hypotheses: 3
+  fits: 3
+  rounds: 2
+  iterations: 15
+  lambda_hull: 1.0
+  silhouette_px: 2.0
+  gate: 0.15
+  twist: 2.5e-5
+  shape_prior: 4.0e-6
+  limits: 1.0e-3
+  shape: true
+  refine_iterations: 4
+  smoothness: 4.0
+  max_overlap: 25.0
+  seed: 0

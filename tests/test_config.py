@@ -29,11 +29,14 @@ def config() -> dict:
 def test_shipped_config_is_valid_and_spells_out_the_defaults(config):
     validate_config(config)
     # config.yaml lists every default for users to edit; it must not drift from the schema.
-    for section in ("synth", "model", "hull", "partition", "track"):
+    for section in SECTIONS:
         assert config[section] == section_defaults(section), section
 
 
-@pytest.mark.parametrize("section", ["synth", "model", "hull", "partition", "track"])
+SECTIONS = ("synth", "model", "hull", "partition", "track", "register")
+
+
+@pytest.mark.parametrize("section", SECTIONS)
 def test_every_key_is_documented(section):
     text = (REPO / "config" / "README.md").read_text()
     assert f"## `{section}`" in text
@@ -110,3 +113,7 @@ def test_library_defaults_match_the_schema():
     assert {k: part[k] for k in partition.DEFAULTS} == partition.DEFAULTS
     fields = {f.name: f.default for f in dataclasses.fields(track.TrackOptions)}
     assert section_defaults("track") == fields
+    from perfcap.register import RegisterOptions
+    from perfcap.stages import register_options
+
+    assert register_options(section_defaults("register")) == RegisterOptions()

@@ -209,6 +209,43 @@ def cmd_track(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_register(args: argparse.Namespace) -> int:
+    from perfcap.dataset import frame_name, list_frames
+    from perfcap.logs import configure
+    from perfcap.stages import run_register
+
+    configure()
+    params = _stage_params("register", args.set)
+    res = _results(args)
+    frames = list_frames(args.dataset, args.format)
+    if args.frames:
+        frames = [f for f in frames if args.frames[0] <= f <= args.frames[1]]
+    frame = args.frame if args.frame is not None else params["frame"]
+    frame = frames[0] if frame is None else frame
+    if frame not in frames:
+        raise InputError(f"{args.dataset}: frame {frame} is not in the dataset")
+    hull = res / "hull" / f"{frame_name(frame)}.ply"
+    if not hull.is_file():
+        raise InputError(f"{hull}: missing (run `perfcap hull` for frame {frame} first)")
+    first = frames[0]
+    first_hull = res / "hull" / f"{frame_name(first)}.ply"
+    if frame != first and not first_hull.is_file():
+        raise InputError(f"{first_hull}: missing (the model is posed to the first frame)")
+    out = Path(args.out) if args.out else res / "model"
+    info = run_register(
+        _spec(args),
+        frame,
+        hull,
+        params,
+        out,
+        figure=res / "plots" / "register.png",
+        first_frame=first if frame != first else None,
+        first_hull=first_hull if frame != first else None,
+    )
+    print(f"wrote {out} (mean overlap {info['mean_overlap_pct']:.2f}%)")
+    return 0
+
+
 def _add_stage_args(parser: argparse.ArgumentParser, section: str, frame: bool) -> None:
     _add_dataset_args(parser)
     if frame:
@@ -267,6 +304,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_stage_args(p, "hull", frame=True)
     p.add_argument("--out", help="hull PLY (default: <results>/hull/<frame>.ply)")
     p.set_defaults(func=cmd_hull)
+
+    p = sub.add_parser("register", help="fit the built-in body to one frame (no model needed)")
+    _add_stage_args(p, "register", frame=False)
+    p.add_argument(
+        "--frame", type=int, help="frame to register (default: register.frame, else the first)"
+    )
+    p.add_argument("--out", help="model folder (default: <results>/model)")
+    p.set_defaults(func=cmd_register)
 
     p = sub.add_parser("partition", help="sort one frame's hull points into body parts")
     _add_stage_args(p, "partition", frame=True)

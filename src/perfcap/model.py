@@ -1079,13 +1079,16 @@ def build_model(
     )
 
 
-def model_from_dataset(dataset, **options) -> TrackingModel:
+def model_from_dataset(dataset, model_dir=None, **options) -> TrackingModel:
     """Build the tracking model of a dataset's reference model.
 
     Parameters
     ----------
     dataset : perfcap.dataset.Dataset
-        A dataset with a ``model/`` folder.
+        The dataset; its own ``model/`` folder wins.
+    model_dir : path-like, optional
+        A model folder in the same layout (a registered model) used when the dataset
+        has none.
     **options
         ``n_patches``, ``respect_parts``, ``lloyd_iterations``, ``seed`` of
         :func:`build_model`.
@@ -1094,16 +1097,23 @@ def model_from_dataset(dataset, **options) -> TrackingModel:
     -------
     TrackingModel
     """
-    if not dataset.has_model():
+    from perfcap.dataset import read_model
+
+    if dataset.has_model():
+        source = Path(dataset.root) / "model"
+        ref = dataset.model()
+    elif model_dir is not None:
+        source = Path(model_dir)
+        ref = read_model(source)
+    else:
         raise InputError(f"{Path(dataset.root) / 'model'}: no reference model (mesh.ply)")
-    ref = dataset.model()
     return build_model(
         ref.vertices,
         ref.faces,
         ref.joints,
         ref.labels,
         skin_weights=ref.weights,
-        source=Path(dataset.root) / "model",
+        source=source,
         **options,
     )
 

@@ -64,7 +64,6 @@ from perfcap.motion import rotation_between
 from perfcap.rotations import log_so3
 from perfcap.shape import PARAMETER_RANGES, SEGMENTS, Shape, shaped_body
 from perfcap.silhouette import (
-    DistanceField,
     distance_field,
     outer_contour,
     outside_residuals,
@@ -86,6 +85,9 @@ UP_VECTORS: dict[str, np.ndarray] = {
 
 STATURE_GUESS = (1.5, 2.0)
 """Range of the first stature guess (the hull's height is clipped to it), metres."""
+
+STATURE_RANGE = (1.45, 2.05)
+"""Statures the pose search tries (the fit may leave it), metres."""
 
 PERSON_HEIGHT = (0.8, 2.6)
 """A hull whose extent along the up axis falls outside this (metres) is not one person."""
@@ -149,14 +151,17 @@ class RegisterOptions:
         Weight of the hull term at the start of the fit (it fades to a tenth).
     silhouette_px : float
         Cauchy scale of the silhouette residuals, pixels.
-    gate_px : float
-        Largest pixel distance paired by the uncovered-contour term, as a fraction of
-        each view's silhouette size.
+    gate : float
+        Largest distance paired by the uncovered-contour term, as a fraction of the
+        median silhouette size (pixels of the larger side of its box).
     twist : float
         Weight of the prior against twisting a limb about its bone, m^2 per rad^2 (the
         data terms are mean squared contour distances in m^2).
     shape_prior : float
         Weight of the shape prior, m^2 per squared prior standard deviation.
+    limits : float
+        Weight of the joint-limit prior (:func:`limit_violations`), m^2 per unit of
+        violation squared.
     shape : bool
         Fit the shape (False: keep the subject's, pose only).
     refine_iterations : int
@@ -174,14 +179,15 @@ class RegisterOptions:
     headings: int = 12
     pitches: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0, 80.0)
     hypotheses: int = 3
-    fits: int = 1
+    fits: int = 3
     rounds: int = 2
     iterations: int = 15
     lambda_hull: float = 1.0
     silhouette_px: float = 2.0
-    gate_px: float = 0.15
+    gate: float = 0.15
     twist: float = 2.5e-5
     shape_prior: float = 4e-6
+    limits: float = 1e-3
     shape: bool = True
     refine_iterations: int = 4
     smoothness: float = 4.0
@@ -1019,30 +1025,46 @@ def best_limb(
 
 def refine_root(
     subject: Subject,
-    views: list[SearchView],
+    batch: BatchScore,
     hypothesis: Hypothesis,
     points: np.ndarray,
-    rounds: int = 3,
+    steps: int = 8,
 ) -> Hypothesis:
-    """Coordinate descent of the root alone (translations and turns of
-    :data:`ROOT_STEPS` and :data:`ROOT_TURNS`), scoring the vertices ``points`` only
-    (at full search resolution, so its score replaces the batch one)."""
+    """Steepest descent of the root alone, scoring the vertices ``points`` only.
+
+    Every step scores, in one batch, the root translations of :data:`ROOT_STEPS` along
+    the six axis directions and the turns of :data:`ROOT_TURNS` about the three axes
+    through the pelvis (rigid moves of the posed points, no re-posing), and takes the
+    best while it improves.
+    """
     from perfcap.motion import axis_angle_matrix
 
     state = hypothesis.state
-    best = search_score(views, pose_points(subject, state, points))
+    _, joints, _ = pose_articulated(
+        subject.vertices[:1], subject.weights[:1], subject.joints, state
+    )
+    pelvis = joints[J["pelvis"]]
+    cloud = pose_points(subject, state, points)
+    best = float(batch.scores(cloud[None])[0])
     axes = np.vstack([np.eye(3), -np.eye(3)])
-    moves = [("offset", step * d) for step in ROOT_STEPS for d in axes]
-    moves += [("turn", axis_angle_matrix(d, np.deg2rad(a))) for a in ROOT_TURNS for d in axes]
-    for _ in range(rounds):
-        improved = False
-        for kind, value in moves:
-            trial = _moved_root(state, **{kind: value})
-            score = search_score(views, pose_points(subject, trial, points))
-            if score < best - 1e-6:
-                state, best, improved = trial, score, True
-        if not improved:
+    offsets = np.array([step * d for step in ROOT_STEPS for d in axes])
+    turns = np.array([axis_angle_matrix(d, np.deg2rad(a)) for a in ROOT_TURNS for d in axes])
+    for _ in range(steps):
+        centred = cloud - pelvis
+        candidates = np.concatenate(
+            [cloud[None] + offsets[:, None], pelvis + np.einsum("kab,nb->kna", turns, centred)]
+        )
+        scores = batch.scores(candidates)
+        k = int(np.argmin(scores))
+        if scores[k] >= best - 1e-6:
             break
+        best = float(scores[k])
+        cloud = candidates[k]
+        if k < len(offsets):
+            state = _moved_root(state, offset=offsets[k])
+            pelvis = pelvis + offsets[k]
+        else:
+            state = _moved_root(state, turn=turns[k - len(offsets)])
     return replace(hypothesis, state=state, score=best)
 
 
@@ -1209,8 +1231,8 @@ def root_hypotheses(
     ]
 
 
-#: Root hypotheses refined per one kept for the limb search.
-ROOT_REFINE = 3
+#: Best root hypotheses refined before the distinct ones are kept.
+ROOT_REFINE = 30
 
 #: Root hypotheses closer than this in heading (degrees), at the same pitch, are one.
 HEADING_SEPARATION = 45.0
@@ -1247,11 +1269,16 @@ def restature(
     stature carries over; the hull's height misjudges the stature whenever the arms are
     raised or the legs bent.
     """
-    best_subject, best = subject, hypothesis
+    batch = BatchScore(views)
+    points = np.arange(0, len(subject.vertices), max(1, len(subject.vertices) // BODY_POINTS))
+    reference = float(batch.scores(pose_points(subject, hypothesis.state, points)[None])[0])
+    best_subject, best, best_score = subject, hypothesis, reference
     for factor in STATURE_STEPS:
         if factor == 1.0:
             continue
-        stature = float(np.clip(factor * subject.shape.stature, *PARAMETER_RANGES["stature"]))
+        stature = float(np.clip(factor * subject.shape.stature, *STATURE_RANGE))
+        if abs(stature - subject.shape.stature) < 1e-6:
+            continue
         other = shape_subject(subject.shape.replace(stature=stature))
         scale = stature / subject.shape.stature
         # The pelvis keeps its height above the floor in proportion.
@@ -1262,11 +1289,14 @@ def restature(
             hypothesis.state.local_rotations, target - other.joints[J["pelvis"]]
         )
         state = feet_on_floor(other, state, obs)
-        trial = replace(hypothesis, state=state, score=np.inf)
-        trial = refine_root(other, views, trial, np.arange(len(other.vertices)), rounds=1)
-        if trial.score < best.score and trial.score < (1.0 - STATURE_MARGIN) * hypothesis.score:
-            best_subject, best = other, trial
+        trial = refine_root(other, batch, replace(hypothesis, state=state), points, steps=3)
+        if trial.score < best_score and trial.score < (1.0 - STATURE_MARGIN) * reference:
+            best_subject, best, best_score = other, trial, trial.score
     return best_subject, best
+
+
+#: Vertices of the whole body drawn by batch scores of whole poses.
+BODY_POINTS = 1500
 
 
 def search_pose(
@@ -1296,12 +1326,12 @@ def search_pose(
     """
     views = search_views(obs, subject.mean_edge, options.search_px_per_edge)
     core = core_vertices(subject)
+    core = core[:: max(1, len(core) // CORE_POINTS)]
+    batch = BatchScore(views, scale=COARSE_SCALE)
     roots = sorted(root_hypotheses(subject, obs, views, options), key=lambda h: h.score)
     # The best roots are refined (position and orientation, the core alone) before the
     # final choice: centring on the hull's centroid misplaces a crouch or a bend.
-    refined = [
-        refine_root(subject, views, h, core) for h in roots[: ROOT_REFINE * options.hypotheses]
-    ]
+    refined = [refine_root(subject, batch, h, core) for h in roots[:ROOT_REFINE]]
     searched = []
     for h in distinct(refined, options.hypotheses):
         body = subject
@@ -1317,10 +1347,10 @@ def search_pose(
     searched.sort(key=lambda sh: sh[1].score)
     out = []
     for body, h in searched[: options.fits]:
-        # Each good pose and its front-back flip, which gets the same number of rounds.
+        # Each good pose and its front-back flip (settled by one round of the search).
         flip = flipped(body, obs, h)
         flip = replace(flip, score=search_score(views, *pose(body, flip.state), bone_radii(body)))
-        out += [(body, h), (body, search_limbs(body, obs, views, flip, options.rounds))]
+        out += [(body, h), (body, search_limbs(body, obs, views, flip, 1))]
     return out
 
 
@@ -1379,7 +1409,7 @@ def silhouette_terms(
     m^2, comparable between datasets with different camera counts and resolutions.
     """
     v, s, m, w, rim_weight = outside_residuals(obs.fields, posed, normals, options.silhouette_px)
-    gate = float(options.gate_px * np.median(obs.sizes))
+    gate = float(options.gate * np.median(obs.sizes))
     v2, s2, m2, w2 = uncovered_residuals(
         obs.cameras, obs.contours, posed, normals, faces, options.silhouette_px, gate
     )
@@ -1445,6 +1475,41 @@ def twist_angles(state: ArticulatedState, rest_joints: np.ndarray) -> np.ndarray
     return np.einsum("ja,ja->j", log_so3(state.local_rotations[joints]), axes)
 
 
+def limit_violations(state: ArticulatedState, rest_joints: np.ndarray) -> np.ndarray:
+    """How far each limb is beyond the generous limits of :func:`plausible_upper` and
+    :func:`plausible_lower`, per limit (0 within), in the torso's frame.
+
+    Silhouettes cannot tell a kick forward from a leg thrown backwards by a body facing
+    the other way; these limits can.
+    """
+    joints, glob = forward_kinematics(rest_joints, state.local_rotations, state.root_translation)
+    torso = glob[J["pelvis"]]
+    out = []
+    for chain in LIMBS:
+        a, b, c = (J[n] for n in chain)
+        leg = chain[0].startswith("hip")
+        side = 1.0 if chain[0].endswith("_l") else -1.0
+        upper = torso.T @ (joints[b] - joints[a])
+        lower = torso.T @ (joints[c] - joints[b])
+        upper /= max(np.linalg.norm(upper), 1e-12)
+        lower /= max(np.linalg.norm(lower), 1e-12)
+        lateral = side * (upper @ LEFT)
+        out.append(max(0.0, np.cos(np.deg2rad(150.0)) - upper @ lower))
+        if leg:
+            out += [
+                max(0.0, upper @ UP - 0.6),
+                max(0.0, -0.35 - lateral),
+                max(0.0, -0.6 - upper @ FORWARD),
+            ]
+            # A knee bends backwards only (undefined for a thigh along the forward axis).
+            fwd = FORWARD - (FORWARD @ upper) * upper
+            norm = np.linalg.norm(fwd)
+            out.append(max(0.0, lower @ fwd / norm - 0.25) if norm > 0.1 else 0.0)
+        else:
+            out += [max(0.0, -0.6 - lateral), max(0.0, -0.75 - upper @ FORWARD)]
+    return np.asarray(out)
+
+
 def prior_residuals(
     state: ArticulatedState,
     beta: np.ndarray,
@@ -1452,8 +1517,12 @@ def prior_residuals(
     options: RegisterOptions,
     fit_shape: bool,
 ) -> np.ndarray:
-    """Stacked prior residuals: limb twists and, when fitting shape, the shape prior."""
-    parts = [np.sqrt(options.twist) * twist_angles(state, subject_joints)]
+    """Stacked prior residuals: limb twists, joint limits and, when fitting shape, the
+    shape prior."""
+    parts = [
+        np.sqrt(options.twist) * twist_angles(state, subject_joints),
+        np.sqrt(options.limits) * limit_violations(state, subject_joints),
+    ]
     if fit_shape:
         mean = np.array([_SHAPE_MEAN[n] for n in SHAPE_FIT])
         sigma = np.array([SHAPE_SIGMA[n] for n in SHAPE_FIT])
@@ -1806,7 +1875,7 @@ def unpose(
 
 #: The second-chance limb search must lower the search score by this fraction for its
 #: pose to be fitted.
-SECOND_CHANCE_GAIN = 0.02
+SECOND_CHANCE_GAIN = 0.002
 
 
 def _mean_overlap(obs: Observation, fit: PoseShapeFit) -> float:
@@ -1818,16 +1887,37 @@ def _mean_overlap(obs: Observation, fit: PoseShapeFit) -> float:
     )
 
 
-def _candidate(subject: Subject, h: Hypothesis, fit: PoseShapeFit, mean: float) -> dict:
+def _candidate(subject: Subject, h: Hypothesis, fit: PoseShapeFit, mean: float, stage: str) -> dict:
     """What register.json records of one fitted pose."""
     return {
+        "stage": stage,
         "stature_m": float(subject.shape.stature) if subject.shape else None,
         "heading_deg": float(np.rad2deg(h.heading)),
         "pitch_deg": float(np.rad2deg(h.pitch)),
         "search_score": float(h.score),
         "fit_overlap_pct": mean,
+        "limit_violation": float(np.sum(limit_violations(fit.state, fit.subject.joints))),
         "iterations": fit.iterations,
     }
+
+
+#: Iterations of the short fit every searched pose gets.
+QUICK_ITERATIONS = 6
+
+#: Searched poses given the full fit after the short one.
+FULL_FITS = 2
+
+#: Percentage points of overlap error that one unit of joint-limit violation costs when
+#: fitted poses are compared.
+LIMIT_SELECTION = 20.0
+
+
+def selection_score(fit: PoseShapeFit, overlap: float) -> float:
+    """How fitted poses are compared: mean overlap error (percent) plus joint-limit
+    violations (:data:`LIMIT_SELECTION` points per unit)."""
+    return overlap + LIMIT_SELECTION * float(
+        np.sum(limit_violations(fit.state, fit.subject.joints))
+    )
 
 
 def register_frame(
@@ -1885,13 +1975,23 @@ def register_frame(
     hypotheses = search_pose(obs, options, subject)
     seconds["search"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    best, best_overlap, candidates = None, np.inf, []
+    # Successive halving: a short fit of every searched pose, then the full fit of the
+    # best two (a wrong front-back choice or a misplaced limb shows in a few iterations).
+    quick = replace(options, iterations=QUICK_ITERATIONS)
+    scored, candidates = [], []
     for subject, h in hypotheses:
-        fit = fit_pose_shape(subject, h.state, obs, options)
+        fit = fit_pose_shape(subject, h.state, obs, quick)
         mean = _mean_overlap(obs, fit)
-        candidates.append(_candidate(subject, h, fit, mean))
-        if mean < best_overlap:
-            best, best_overlap, best_h = fit, mean, h
+        candidates.append(_candidate(subject, h, fit, mean, "quick"))
+        scored.append((selection_score(fit, mean), fit, h))
+    scored.sort(key=lambda x: x[0])
+    best, best_score, best_h, best_overlap = None, np.inf, None, np.inf
+    for _, quick_fit, h in scored[:FULL_FITS]:
+        fit = fit_pose_shape(quick_fit.subject, quick_fit.state, obs, options)
+        mean = _mean_overlap(obs, fit)
+        candidates.append(_candidate(fit.subject, h, fit, mean, "full"))
+        if selection_score(fit, mean) < best_score:
+            best, best_score, best_h, best_overlap = fit, selection_score(fit, mean), h, mean
     # Second chance: with the fitted body and torso in place, one more limb search finds
     # a limb the first search put wrong (the fit cannot move a limb across the body).
     views = search_views(obs, best.subject.mean_edge, options.search_px_per_edge)
@@ -1902,9 +2002,14 @@ def register_frame(
     if again.score < (1.0 - SECOND_CHANCE_GAIN) * start.score:
         fit = fit_pose_shape(best.subject, again.state, obs, options)
         mean = _mean_overlap(obs, fit)
-        candidates.append(_candidate(best.subject, again, fit, mean))
-        if mean < best_overlap:
-            best, best_overlap, best_h = fit, mean, again
+        candidates.append(_candidate(best.subject, again, fit, mean, "second chance"))
+        if selection_score(fit, mean) < best_score:
+            best, best_score, best_h, best_overlap = fit, selection_score(fit, mean), again, mean
+    if best_overlap > options.max_overlap:
+        raise InputError(
+            f"register: frame {frame}: no plausible fit (mean silhouette overlap error "
+            f"{best_overlap:.1f}% in the best pose, at most {options.max_overlap:g}% accepted)"
+        )
     seconds["fit"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     vertices = best.vertices
@@ -1912,12 +2017,6 @@ def register_frame(
         vertices = refine_surface(vertices, best.subject.faces, obs, options)
     seconds["refine"] = time.perf_counter() - t0
     overlap = view_overlaps(obs.cameras, obs.masks, vertices, best.subject.faces)
-    mean = float(np.mean(list(overlap.values())))
-    if mean > options.max_overlap:
-        raise InputError(
-            f"register: frame {frame}: no plausible fit (mean silhouette overlap error "
-            f"{mean:.1f}% in the best pose, at most {options.max_overlap:g}% accepted)"
-        )
     rest, rest_joints = unpose(best.subject, best.state, vertices)
     return Registration(
         frame=frame,
@@ -1933,4 +2032,151 @@ def register_frame(
         score=best_h.score,
         candidates=candidates,
         seconds=seconds,
+    )
+
+
+# --------------------------------------------------------------------------- pose only
+
+
+def canonical_subject(
+    vertices: np.ndarray, faces: np.ndarray, weights: np.ndarray, joints: np.ndarray
+) -> tuple[Subject, np.ndarray, np.ndarray]:
+    """A known body (any reference pose) turned into the search's canonical frame.
+
+    The pose search assumes a rest body with +Z up and facing -Y (the shape space's
+    convention). A reference model in any pose and world is turned about its pelvis so
+    that its torso is in that frame: up from the pelvis to the neck, left from the right
+    hip to the left.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float, metres
+    faces : (F, 3) int
+    weights : (V, 15) float
+    joints : (15, 3) float, metres
+
+    Returns
+    -------
+    subject : Subject
+        The turned body (``shape`` None).
+    rotation : (3, 3) float
+        World-from-canonical rotation (about ``origin``).
+    origin : (3,) float, metres
+        The pelvis.
+    """
+    up = joints[J["neck"]] - joints[J["pelvis"]]
+    left = joints[J["hip_l"]] - joints[J["hip_r"]]
+    up /= np.linalg.norm(up)
+    left -= (left @ up) * up
+    left /= np.linalg.norm(left)
+    forward = np.cross(up, left)  # the canonical body: left +X, forward -Y, up +Z
+    rotation = np.column_stack([left, -forward, up])
+    origin = joints[J["pelvis"]].copy()
+    v = (np.asarray(vertices) - origin) @ rotation
+    j = (np.asarray(joints) - origin) @ rotation
+    return Subject(v, np.asarray(faces), np.asarray(weights), j, None), rotation, origin
+
+
+def register_pose(
+    subject: Subject,
+    obs: Observation,
+    options: RegisterOptions,
+    guesses: list[ArticulatedState] = (),
+    good_enough: float | None = None,
+) -> tuple[PoseShapeFit, float]:
+    """Fit the pose of a known subject to one frame (the shape stays).
+
+    The guesses (e.g. the last good pose moved onto the new hull) are fitted first; when
+    none reaches ``good_enough`` mean overlap error (percent), the full pose search runs
+    too. No free-form refinement: the subject's surface is known.
+
+    Returns
+    -------
+    fit : PoseShapeFit
+        The best fit.
+    overlap : float
+        Its mean silhouette overlap error, percent.
+    """
+    best, best_overlap = None, np.inf
+    for state in guesses:
+        fit = fit_pose_shape(subject, state, obs, options, fit_shape=False)
+        mean = _mean_overlap(obs, fit)
+        if mean < best_overlap:
+            best, best_overlap = fit, mean
+    if good_enough is None or best_overlap > good_enough:
+        for body, h in search_pose(obs, options, subject):
+            fit = fit_pose_shape(body, h.state, obs, options, fit_shape=False)
+            mean = _mean_overlap(obs, fit)
+            if mean < best_overlap:
+                best, best_overlap = fit, mean
+    return best, best_overlap
+
+
+def moved_onto(subject: Subject, joints: np.ndarray, obs: Observation) -> ArticulatedState:
+    """A pose with the bones of ``joints`` (no twist), moved horizontally so that its
+    surface centroid is over the hull's (the starting guess of a lost frame)."""
+    state = state_from_joints(subject.joints, joints)
+    return centre_on_hull(subject, state, obs)
+
+
+def repose(
+    reg: Registration,
+    cameras: list[Camera],
+    masks: list[np.ndarray | None],
+    hull_vertices: np.ndarray,
+    hull_faces: np.ndarray,
+    hull_normals: np.ndarray,
+    up: str,
+    voxel_size: float,
+    frame: int,
+    options: RegisterOptions | None = None,
+) -> Registration:
+    """A registration carried to another frame: the same subject, the pose fitted there.
+
+    Used when the shape is registered on a frame other than the first (the model must
+    be in the first frame's pose) and when tracking is lost.
+
+    Parameters
+    ----------
+    reg : Registration
+        The registered subject.
+    cameras, masks, hull_vertices, hull_faces, hull_normals, up, voxel_size, frame :
+        The other frame, as for :func:`register_frame`.
+    options : RegisterOptions, optional
+
+    Returns
+    -------
+    Registration
+        For ``frame``, the subject's shape and surface unchanged.
+    """
+    options = options or RegisterOptions()
+    t0 = time.perf_counter()
+    obs = observe(
+        cameras,
+        masks,
+        hull_vertices,
+        hull_faces,
+        hull_normals,
+        up,
+        voxel_size,
+        frame,
+        options.seed,
+    )
+    subject = Subject(reg.rest_vertices, reg.faces, reg.weights, reg.rest_joints, None)
+    guess = moved_onto(subject, reg.joints, obs)
+    fit, overlap = register_pose(subject, obs, options, [guess], good_enough=None)
+    views = view_overlaps(obs.cameras, obs.masks, fit.vertices, reg.faces)
+    if overlap > options.max_overlap:
+        raise InputError(
+            f"register: frame {frame}: no plausible pose of the registered subject (mean "
+            f"silhouette overlap error {overlap:.1f}%, at most {options.max_overlap:g}%)"
+        )
+    return replace(
+        reg,
+        frame=frame,
+        vertices=fit.vertices,
+        joints=fit.joints,
+        state=fit.state,
+        overlap=views,
+        seconds={**reg.seconds, "repose": time.perf_counter() - t0},
     )

@@ -27,12 +27,16 @@ def open_spec(spec: dict) -> Dataset:
     return open_dataset(spec["path"], format=spec.get("format", "native"), frames=frames)
 
 
-def run_model(spec: dict, params: dict, out: PathLike) -> None:
-    """Stage ``model``: prepare the dataset's reference model for tracking."""
+def run_model(spec: dict, params: dict, out: PathLike, model_dir: PathLike | None = None) -> None:
+    """Stage ``model``: prepare the reference model for tracking.
+
+    ``model_dir`` is a registered model folder (stage ``register``) used when the
+    dataset has no ``model/`` of its own.
+    """
     from perfcap.model import model_from_dataset, save_model
 
     start = time.perf_counter()
-    model = model_from_dataset(open_spec(spec), **params)
+    model = model_from_dataset(open_spec(spec), model_dir=model_dir, **params)
     save_model(out, model)
     logger.info(
         "model: %d vertices, %d patches, mean edge %.1f mm in %.2f s",
@@ -73,6 +77,143 @@ def run_hull(spec: dict, frame: int, params: dict, out: PathLike) -> None:
         " (empty)" if result.empty else "",
         f", missing views {', '.join(missing)}" if missing else "",
     )
+
+
+def register_options(params: dict):
+    """:class:`perfcap.register.RegisterOptions` from the config's ``register`` section."""
+    from perfcap.register import RegisterOptions
+
+    values = {k: v for k, v in params.items() if k != "frame"}
+    if "pitches" in values:
+        values["pitches"] = tuple(float(p) for p in values["pitches"])
+    return RegisterOptions(**values)
+
+
+def run_register(
+    spec: dict,
+    frame: int,
+    hull: PathLike,
+    params: dict,
+    out_dir: PathLike,
+    figure: PathLike | None = None,
+    first_frame: int | None = None,
+    first_hull: PathLike | None = None,
+) -> dict:
+    """Stage ``register``: fit the built-in body to one frame and write a model folder.
+
+    Parameters
+    ----------
+    spec : dict
+        Dataset.
+    frame : int
+        The registered frame (its hull and silhouettes are read).
+    hull : path-like
+        ``hull/<frame>.ply``.
+    params : dict
+        The ``register`` section.
+    out_dir : path-like
+        The model folder to write: ``mesh.ply``, ``skeleton.json``, ``skinning.npz``
+        (the model layout of DESIGN.md section 4), ``register.json`` (fitted shape and
+        pose, overlap per view, candidates, seconds) and ``subject.npz`` (the subject
+        in the shape space's rest pose: ``rest_vertices``, ``rest_joints``, and the
+        frame's pose ``local_rotations``, ``root_translation``).
+    figure : path-like, optional
+        Overlay of the registered model on every view (PNG).
+    first_frame : int, optional
+        When ``frame`` is not the first frame: the first frame, onto which the
+        registered subject is then posed (the model is in the first frame's pose).
+    first_hull : path-like, optional
+        The first frame's hull.
+
+    Returns
+    -------
+    dict
+        The content of ``register.json``.
+    """
+    from perfcap.dataset import write_model
+    from perfcap.hull import read_hull
+    from perfcap.io import save_npz, write_json
+    from perfcap.register import register_frame, repose
+
+    dataset = open_spec(spec)
+    options = register_options(params)
+    masks = frame_masks(dataset, frame)
+    h = read_hull(hull)
+    reg = register_frame(
+        dataset.cameras,
+        masks,
+        h.vertices,
+        h.faces,
+        h.normals,
+        dataset.up,
+        h.voxel_size,
+        frame,
+        options,
+    )
+    registered_at = frame
+    if first_frame is not None:
+        frame = first_frame
+        masks = frame_masks(dataset, frame)
+        h = read_hull(first_hull)
+        reg = repose(
+            reg,
+            dataset.cameras,
+            masks,
+            h.vertices,
+            h.faces,
+            h.normals,
+            dataset.up,
+            h.voxel_size,
+            frame,
+            options,
+        )
+    out_dir = Path(out_dir)
+    write_model(out_dir, reg.vertices, reg.faces, reg.joints, reg.weights)
+    save_npz(
+        out_dir / "subject.npz",
+        {
+            "rest_vertices": reg.rest_vertices.astype(np.float32),
+            "rest_joints": reg.rest_joints.astype(np.float32),
+            "local_rotations": reg.state.local_rotations.astype(np.float32),
+            "root_translation": reg.state.root_translation.astype(np.float32),
+        },
+    )
+    info = {
+        "frame": int(frame),
+        "shape_frame": int(registered_at),
+        "shape": reg.shape.to_dict() if reg.shape is not None else None,
+        "overlap_pct": reg.overlap,
+        "mean_overlap_pct": reg.mean_overlap,
+        "search_score": reg.score,
+        "candidates": reg.candidates,
+        "seconds": reg.seconds,
+        "views": [c.name for c in dataset.cameras if c.name in reg.overlap],
+    }
+    write_json(out_dir / "register.json", info)
+    if figure is not None:
+        from perfcap import plots
+        from perfcap.render import render_silhouette
+
+        rendered = [
+            None if m is None else render_silhouette(c, reg.vertices, reg.faces)
+            for c, m in zip(dataset.cameras, masks, strict=True)
+        ]
+        plots.plot_overlays(
+            masks,
+            rendered,
+            figure,
+            [c.name for c in dataset.cameras],
+            title=f"{dataset.name}, frame {frame}: registered model vs silhouettes",
+        )
+    logger.info(
+        "register frame %d: stature %.3f m, mean overlap %.2f%% in %.1f s (%s)",
+        frame,
+        reg.shape.stature if reg.shape is not None else float("nan"),
+        reg.mean_overlap,
+        sum(reg.seconds.values()),
+        ", ".join(f"{k} {v:.1f} s" for k, v in reg.seconds.items()),
+    )
+    return info
 
 
 def run_partition(

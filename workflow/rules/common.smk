@@ -97,6 +97,60 @@ def synth_params(wildcards):
     return stage_params(config, wildcards.ds, "synth", CONFIG_SCHEMA)
 
 
+def has_own_model(ds):
+    """Whether a dataset supplies its reference model (else `register` fits one)."""
+    if is_synthetic(ds):
+        return bool(stage_params(config, ds, "synth", CONFIG_SCHEMA)["model"])
+    return (Path(dataset_dir(ds)) / "model" / "mesh.ply").is_file()
+
+
+def register_params(wildcards):
+    """Effective registration parameters of a dataset."""
+    return stage_params(config, wildcards.ds, "register", CONFIG_SCHEMA)
+
+
+def registered_frame(ds):
+    """The frame the registration fits (`register.frame`, else the first frame)."""
+    frame = stage_params(config, ds, "register", CONFIG_SCHEMA)["frame"]
+    frames = dataset_frames(ds)
+    if frame is None:
+        return frames[0]
+    if frame not in frames:
+        raise WorkflowError(
+            f"dataset {ds}: register.frame {frame} is not among its frames "
+            f"{frames[0]}-{frames[-1]}"
+        )
+    return frame
+
+
+def register_inputs(wildcards):
+    """The registered frame's hull (and the first frame's, which the model is posed to)."""
+    ds = wildcards.ds
+    frame, first = registered_frame(ds), dataset_frames(ds)[0]
+    inputs = {"hull": f"results/{ds}/hull/{frame_name(frame)}.ply"}
+    if frame != first:
+        inputs["first_hull"] = f"results/{ds}/hull/{frame_name(first)}.ply"
+    if is_synthetic(ds):
+        inputs["dataset"] = dataset_dir(ds)
+    return inputs
+
+
+def register_frames(wildcards):
+    """``[registered frame, first frame]`` as integers, for the register script."""
+    return [registered_frame(wildcards.ds), dataset_frames(wildcards.ds)[0]]
+
+
+def model_inputs(wildcards):
+    """The reference model: the dataset's own, else the registered one."""
+    ds = wildcards.ds
+    if has_own_model(ds):
+        return {"dataset": dataset_input(wildcards)} if is_synthetic(ds) else {}
+    inputs = {"registered": f"results/{ds}/model/mesh.ply"}
+    if is_synthetic(ds):
+        inputs["dataset"] = dataset_dir(ds)
+    return inputs
+
+
 def model_params(wildcards):
     """Effective model-preparation parameters of a dataset."""
     return stage_params(config, wildcards.ds, "model", CONFIG_SCHEMA)
@@ -203,6 +257,8 @@ def stage_benchmarks(wildcards):
     ds = wildcards.ds
     names = frame_names(ds)
     files = [f"results/{ds}/benchmarks/model.tsv"]
+    if not has_own_model(ds):
+        files.append(f"results/{ds}/benchmarks/register.tsv")
     files += [f"results/{ds}/benchmarks/track/{f}.tsv" for f in names]
     files += [f"results/{ds}/benchmarks/hull/{f}.tsv" for f in names[1:]]
     if track_params(wildcards)["method"] == "huang2013":
@@ -246,6 +302,8 @@ def all_targets():
         targets.append(f"results/{ds}/eval/summary.json")
         targets.append(f"results/{ds}/export")
         targets.append(f"results/{ds}/plots/error_curves.png")
+        if not has_own_model(ds):
+            targets.append(f"results/{ds}/plots/register.png")
         for frame in pictured_frames(ds):
             targets.append(f"results/{ds}/plots/overlay_{frame}.png")
             targets.append(f"results/{ds}/plots/mesh_{frame}.png")

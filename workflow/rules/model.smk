@@ -3,7 +3,7 @@
 
 rule model:
     input:
-        dataset_input,
+        unpack(model_inputs),
     output:
         "results/{ds}/model.npz",
     params:

@@ -106,6 +106,32 @@ $defs:
         items: {type: number, minimum: 0, maximum: 1}
         minItems: 3
         maxItems: 3
+  register:
+    type: object
+    additionalProperties: false
+    properties:
+      frame: {type: [integer, "null"], minimum: 0}
+      search_px_per_edge: {type: number, exclusiveMinimum: 0}
+      headings: {type: integer, minimum: 1}
+      pitches:
+        type: array
+        items: {type: number, minimum: -90, maximum: 90}
+        minItems: 1
+      hypotheses: {type: integer, minimum: 1}
+      fits: {type: integer, minimum: 1}
+      rounds: {type: integer, minimum: 1}
+      iterations: {type: integer, minimum: 1}
+      lambda_hull: {type: number, minimum: 0}
+      silhouette_px: {type: number, exclusiveMinimum: 0}
+      gate: {type: number, exclusiveMinimum: 0}
+      twist: {type: number, minimum: 0}
+      shape_prior: {type: number, minimum: 0}
+      limits: {type: number, minimum: 0}
+      shape: {type: boolean}
+      refine_iterations: {type: integer, minimum: 0}
+      smoothness: {type: number, minimum: 0}
+      max_overlap: {type: number, exclusiveMinimum: 0}
+      seed: {type: integer, minimum: 0}
   synth:
     type: object
     additionalProperties: false
@@ -175,6 +201,7 @@ properties:
             hull: {$ref: "#/$defs/hull"}
             partition: {$ref: "#/$defs/partition"}
             track: {$ref: "#/$defs/track"}
+            register: {$ref: "#/$defs/register"}
       oneOf:
         - required: [path]
           not: {required: [synth]}
@@ -264,3 +291,26 @@ properties:
       retry: true
       lambda_s: 30.0
       silhouette_px: 2.0
+  register:
+    $ref: "#/$defs/register"
+    description: first-frame registration of the built-in body (datasets without a model)
+    default:
+      frame: null
+      search_px_per_edge: 1.0
+      headings: 12
+      pitches: [0.0, 20.0, 40.0, 60.0, 80.0]
+      hypotheses: 3
+      fits: 3
+      rounds: 2
+      iterations: 15
+      lambda_hull: 1.0
+      silhouette_px: 2.0
+      gate: 0.15
+      twist: 2.5e-5
+      shape_prior: 4.0e-6
+      limits: 1.0e-3
+      shape: true
+      refine_iterations: 4
+      smoothness: 4.0
+      max_overlap: 25.0
+      seed: 0

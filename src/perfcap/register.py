@@ -1546,7 +1546,6 @@ def shape_vector(shape: Shape) -> np.ndarray:
 
 def vector_shape(beta: np.ndarray, base: Shape) -> Shape:
     """A shape with the fitted parameters ``beta``, clipped to their ranges."""
-    from perfcap.shape import PARAMETER_RANGES
 
     values = {}
     for name, value in zip(SHAPE_FIT, beta, strict=True):

@@ -108,6 +108,7 @@ track:
   bone_jump: 0.2
   energy_jump: 10.0
   retry: true
+  recover: true
   lambda_s: 30.0
   silhouette_px: 2.0
 

@@ -16,6 +16,7 @@ def main() -> None:
         hull=snakemake.input.get("hull"),
         before_previous=snakemake.input.get("before_previous"),
         dataset=snakemake.params.dataset,
+        register=snakemake.params.register,
     )
 
 

@@ -204,6 +204,7 @@ def cmd_track(args: argparse.Namespace) -> int:
         hull=_frame_file(res / "hull", args.frame, ".ply"),
         before_previous=_frame_file(res / "fit", before[1], ".npz") if len(before) > 1 else None,
         dataset=_spec(args),
+        register=_stage_params("register", None),
     )
     print(f"wrote {out} ({status})")
     return 0

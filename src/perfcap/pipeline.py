@@ -34,6 +34,7 @@ def track_sequence(
     hull_options: dict | None = None,
     partition_options: dict | None = None,
     track_options: dict | None = None,
+    model_dir=None,
 ) -> Iterator[FrameOutput]:
     """Run hull, partition and tracking over frames, each frame from the previous fit.
 
@@ -49,6 +50,8 @@ def track_sequence(
         Keyword options of :func:`perfcap.model.model_from_dataset`,
         :func:`perfcap.hull.carve_hull`, :func:`perfcap.partition.partition_frame` and
         :class:`perfcap.track.TrackOptions`.
+    model_dir : path-like, optional
+        A registered model folder, used when the dataset has no model of its own.
 
     Yields
     ------
@@ -59,13 +62,14 @@ def track_sequence(
     from perfcap.hull import carve_hull
     from perfcap.model import model_from_dataset
     from perfcap.partition import frame_options, observed_motion, partition_frame
+    from perfcap.recovery import recover_if_lost
     from perfcap.silhouette import distance_fields
     from perfcap.stages import frame_masks, track_articulated
 
     frames = list(dataset.frames if frames is None else frames)
     if not frames:
         raise InputError("track_sequence: no frames")
-    model = model_from_dataset(dataset, **(model_options or {}))
+    model = model_from_dataset(dataset, model_dir=model_dir, **(model_options or {}))
     pm = tr.patch_model(model)
     opts = tr.TrackOptions(**(track_options or {}))
     state = tr.rest_state(pm, model.joints)
@@ -98,8 +102,20 @@ def track_sequence(
             articulated = fit.extra
         else:
             use = opts.method == "huang2013" and opts.lambda_s > 0  # the baselines never do
-            fields = distance_fields(dataset.cameras, masks) if use else None
-            fit = tr.track_frame(pm, tg, state, opts, fields)
+            fields = distance_fields(dataset.cameras, masks) if use or opts.recover else None
+            fit = tr.track_frame(pm, tg, state, opts, fields if use else None)
+            if opts.recover:
+                fit = recover_if_lost(
+                    model,
+                    fit,
+                    hull,
+                    dataset.cameras,
+                    masks,
+                    dataset.up,
+                    fields,
+                    frame,
+                    state.joints,
+                )
         t3 = time.perf_counter()
         state = fit.state
         previous = [previous[-1], fit.vertices]

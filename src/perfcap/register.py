@@ -413,10 +413,12 @@ def set_direction(
 
 
 def state_from_joints(rest_joints: np.ndarray, joints: np.ndarray) -> ArticulatedState:
-    """A pose whose skeleton points every bone where ``joints`` do (no twist).
+    """A pose whose skeleton points every bone where ``joints`` do.
 
     Joints with several children (pelvis, neck) take the rotation best aligning their
-    children's offsets (Kabsch); the others the smallest rotation of their one bone.
+    children's offsets (Kabsch); every other joint the smallest rotation, *from its
+    parent's frame*, that points its bone the right way (no twist of its own; a leaf
+    follows its parent). A rigidly moved skeleton gives back exactly that motion.
 
     Parameters
     ----------
@@ -429,14 +431,18 @@ def state_from_joints(rest_joints: np.ndarray, joints: np.ndarray) -> Articulate
     from perfcap.rotations import kabsch
 
     glob = np.tile(np.eye(3), (N_JOINTS, 1, 1))
-    for j in range(N_JOINTS):
+    for j in range(N_JOINTS):  # parents first
+        parent = glob[PARENTS[j]] if PARENTS[j] >= 0 else np.eye(3)
         kids = CHILDREN[j]
         if not kids:
-            glob[j] = glob[PARENTS[j]]
+            glob[j] = parent
             continue
         src = rest_joints[list(kids)] - rest_joints[j]
         dst = joints[list(kids)] - joints[j]
-        glob[j] = kabsch(src, dst) if len(kids) > 1 else rotation_between(src[0], dst[0])
+        if len(kids) > 1:
+            glob[j] = kabsch(src, dst)
+        else:
+            glob[j] = rotation_between(parent @ src[0], dst[0]) @ parent
     local = glob.copy()
     for j in range(1, N_JOINTS):
         local[j] = glob[PARENTS[j]].T @ glob[j]
@@ -2068,8 +2074,8 @@ def canonical_subject(
     up /= np.linalg.norm(up)
     left -= (left @ up) * up
     left /= np.linalg.norm(left)
-    forward = np.cross(up, left)  # the canonical body: left +X, forward -Y, up +Z
-    rotation = np.column_stack([left, -forward, up])
+    back = np.cross(up, left)  # the canonical body: left +X, back +Y, up +Z (right-handed)
+    rotation = np.column_stack([left, back, up])
     origin = joints[J["pelvis"]].copy()
     v = (np.asarray(vertices) - origin) @ rotation
     j = (np.asarray(joints) - origin) @ rotation

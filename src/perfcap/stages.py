@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from perfcap.dataset import Dataset, open_dataset
+from perfcap.errors import InputError
 
 logger = logging.getLogger("perfcap")
 
@@ -352,6 +353,7 @@ def run_track(
     hull: PathLike | None = None,
     before_previous: PathLike | None = None,
     dataset: dict | None = None,
+    register: dict | None = None,
 ) -> str:
     """Stage ``track``: fit one frame from the previous fit; the first frame is the model.
 
@@ -376,6 +378,9 @@ def run_track(
     dataset : dict, optional
         Dataset spec (``path``, ``format``, ``frames``) whose silhouettes feed the
         silhouette term of ``huang2013`` (``track.lambda_s``); without it the term is off.
+    register : dict, optional
+        The ``register`` section, for the recovery of a lost frame (``track.recover``,
+        which also needs ``hull`` and ``dataset``).
 
     Returns
     -------
@@ -409,10 +414,15 @@ def run_track(
         return "reference"
     prev = load_fit(previous, tm.n_vertices)
     if len(prev["patch_t"]) != Np:
-        from perfcap.errors import InputError
-
         raise InputError(f"{previous}: has {len(prev['patch_t'])} patches, the model {Np}")
     tg = _fit_targets(opts.method, targets, hull)
+    ds = open_spec(dataset) if dataset is not None else None
+    masks = frame_masks(ds, frame) if ds is not None else None
+    fields = None
+    if ds is not None and (opts.recover or (opts.method == "huang2013" and opts.lambda_s > 0)):
+        from perfcap.silhouette import distance_fields
+
+        fields = distance_fields(ds.cameras, masks)
     if opts.method == "articulated_icp":
         result = track_articulated(tm, prev, tg, opts)
     else:
@@ -422,13 +432,25 @@ def run_track(
             older = load_fit(before_previous, tm.n_vertices)
             prior = TrackState(older["patch_R"], older["patch_t"], older["joints"])
         init = TrackState(prev["patch_R"], prev["patch_t"], prev["joints"], prior=prior)
-        fields = None
-        if dataset is not None and opts.method == "huang2013" and opts.lambda_s > 0:
-            from perfcap.silhouette import distance_fields
+        silhouettes = fields if opts.method == "huang2013" and opts.lambda_s > 0 else None
+        result = track_frame(pm, tg, init, opts, silhouettes)
+        if opts.recover and hull is not None and ds is not None:
+            from perfcap.hull import read_hull
+            from perfcap.recovery import recover_if_lost
 
-            ds = open_spec(dataset)
-            fields = distance_fields(ds.cameras, frame_masks(ds, frame))
-        result = track_frame(pm, tg, init, opts, fields)
+            options = register_options(register) if register is not None else None
+            result = recover_if_lost(
+                tm,
+                result,
+                read_hull(hull),
+                ds.cameras,
+                masks,
+                ds.up,
+                fields,
+                frame,
+                prev["joints"],
+                options,
+            )
     save_fit(
         out_npz,
         out_ply,

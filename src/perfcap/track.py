@@ -199,6 +199,10 @@ class TrackOptions:
         diverged.
     retry : bool
         Retry a diverged frame from the previous fit with conservative settings.
+    recover : bool
+        Register a lost frame again from its own hull and silhouettes (pose only, the
+        model's shape; :mod:`perfcap.recovery`) and go on from there (status
+        ``reregistered``). Done by the track stage, not by :func:`track_frame`.
     lambda_s : float
         Weight of the silhouette term (``huang2013`` only, :mod:`perfcap.silhouette`):
         the mean, over the rim vertices of every view, of the squared distance in metres
@@ -231,6 +235,7 @@ class TrackOptions:
     bone_jump: float = 0.2
     energy_jump: float = 10.0
     retry: bool = True
+    recover: bool = True
     lambda_s: float = 30.0
     silhouette_px: float = 2.0
 
@@ -322,7 +327,9 @@ class FitResult:
     iterations : int
     seconds : float
     status : str
-        ``ok``, ``no-targets``, ``diverged`` or ``retried`` (diverged, then recovered).
+        ``ok``, ``no-targets``, ``diverged``, ``retried`` (diverged, then recovered by
+        the conservative retry) or, set by the track stage, ``reregistered`` (lost, then
+        registered again: :mod:`perfcap.recovery`).
     timings : dict of str to float
         Seconds in the E-step, assembly and solve.
     """

@@ -223,9 +223,12 @@ def track_inputs(wildcards):
     before = frame_before(ds, frame, 2)
     if before is not None:
         inputs["before_previous"] = fit_path(ds, before)
-    if track_params(wildcards)["method"] == "huang2013":
+    params = track_params(wildcards)
+    if params["method"] == "huang2013":
         inputs["targets"] = f"results/{ds}/targets/{frame}.npz"
-    else:
+    if params["method"] != "huang2013" or params["recover"]:
+        # The hull: targets of the methods without partition, and what a lost frame is
+        # registered again from.
         inputs["hull"] = f"results/{ds}/hull/{frame}.ply"
     return inputs
 

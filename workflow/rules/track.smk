@@ -12,6 +12,7 @@ rule track:
     params:
         dataset=dataset_spec,
         track=track_params,
+        register=register_params,
     log:
         "results/{ds}/logs/track/{frame}.log",
     benchmark:

@@ -78,6 +78,7 @@ $defs:
       damping: {type: number, minimum: 0}
       bone_jump: {type: number, exclusiveMinimum: 0}
       retry: {type: boolean}
+      recover: {type: boolean}
       stiffness_start: {type: number, minimum: 1}
       stiffness_decay: {type: number, exclusiveMinimum: 0, maximum: 1}
       sigma_decay: {type: number, minimum: 0, maximum: 1}
@@ -289,6 +290,7 @@ properties:
       bone_jump: 0.2
       energy_jump: 10.0
       retry: true
+      recover: true
       lambda_s: 30.0
       silhouette_px: 2.0
   register:

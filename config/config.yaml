@@ -125,6 +125,7 @@ register:
   lambda_hull: 1.0
   silhouette_px: 2.0
   gate: 0.15
+  uncovered_weight: 0.5
   twist: 2.5e-5
   shape_prior: 4.0e-6
   limits: 1.0e-3
@@ -133,3 +134,8 @@ register:
   smoothness: 4.0
   max_overlap: 25.0
   seed: 0
+
+# Evaluation. Views held out of every fitting stage (hull, partition, registration,
+# tracking) are scored apart: holdout_overlap, the honest figure on real data.
+evaluate:
+  holdout_views: []

@@ -33,7 +33,7 @@ def test_shipped_config_is_valid_and_spells_out_the_defaults(config):
         assert config[section] == section_defaults(section), section
 
 
-SECTIONS = ("synth", "model", "hull", "partition", "track", "register")
+SECTIONS = ("synth", "model", "hull", "partition", "track", "register", "evaluate")
 
 
 @pytest.mark.parametrize("section", SECTIONS)

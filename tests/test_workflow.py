@@ -8,7 +8,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
+import pytest
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -217,3 +219,79 @@ def test_slurm_profile_dry_run(tmp_path: Path):
     )
     assert dry.returncode == 0, dry.stderr[-2000:]
     assert "Group job chain" in dry.stdout + dry.stderr  # partition + track: one submission
+
+
+def test_a_dataset_without_model_is_registered_and_a_held_out_view_scored(tmp_path: Path):
+    """No model/ folder: the register rule fits the built-in body to frame 0; cam03 is
+    left out of every fitting stage and scored apart."""
+    from perfcap.hull import read_hull
+
+    synth = {
+        "frames": 4,
+        "cameras": 8,
+        "width": 640,
+        "height": 480,
+        "motion": "jumping_jacks",
+        "start": 20,
+        "model": False,
+        "shape": {"gender": 0.15, "weight": 0.7, "stature": 1.56, "thigh": 1.08},
+    }
+    config = {
+        "datasets": {
+            "reg": {"synth": synth, "overrides": {"evaluate": {"holdout_views": ["cam03"]}}}
+        }
+    }
+    write_config(tmp_path, config)
+    run = snakemake(tmp_path)
+    assert run.returncode == 0, run.stderr[-3000:]
+    res = tmp_path / "results" / "reg"
+    assert not (res / "dataset" / "model").exists()
+    for name in ("mesh.ply", "skeleton.json", "skinning.npz", "subject.npz", "register.json"):
+        assert (res / "model" / name).is_file(), name
+    info = json.loads((res / "model" / "register.json").read_text())
+    assert "cam03" not in info["overlap_pct"] and len(info["overlap_pct"]) == 7
+    assert info["shape"]["stature"] == pytest.approx(1.56, abs=0.06)
+    assert (res / "plots" / "register.png").stat().st_size > 10_000
+    assert (res / "benchmarks" / "register.tsv").is_file()
+    assert "cam03" not in read_hull(res / "hull" / "000001.ply").views_used
+    summary = json.loads((res / "eval" / "summary.json").read_text())
+    metrics = summary["metrics"]
+    # Measured: joint 5-7 mm, surface 1.3-1.5 mm, fitted overlap 1.4-1.6 %, cam03 about
+    # the same (the registration and tracking never saw it).
+    assert metrics["joint_mm"]["mean"] < 20.0
+    assert metrics["surface_mm"]["mean"] < 5.0
+    assert metrics["overlap_pct"]["mean"] < 3.0
+    assert metrics["holdout_overlap"]["mean"] < 4.0
+    table = pd.read_csv(res / "eval" / "metrics.csv")
+    assert np.allclose(table["holdout_overlap"], table["overlap_cam03"])
+    fitted = [c for c in table.columns if c.startswith("overlap_cam") and c != "overlap_cam03"]
+    assert np.allclose(table["overlap_pct"], table[fitted].mean(axis=1), atol=1e-3)
+
+
+CRANE = REPO.parent / "shared" / "data" / "vlasic_crane"
+
+
+@pytest.mark.skipif(
+    not (CRANE / "calibration").is_dir(), reason=f"the crane sequence is not at {CRANE}"
+)
+def test_the_real_crane_tracks_from_calibration_and_silhouettes_alone(tmp_path: Path):
+    """Frames 0-19 of Vlasic et al.'s crane: only P matrices and silhouettes; Camera1
+    held out (the honest figure: nothing optimised its overlap)."""
+    config = {
+        "datasets": {
+            "crane": {
+                "path": str(CRANE),
+                "format": "vlasic",
+                "overrides": {"evaluate": {"holdout_views": ["Camera1"]}},
+            }
+        }
+    }
+    write_config(tmp_path, config)
+    run = snakemake(tmp_path)
+    assert run.returncode == 0, run.stderr[-3000:]
+    summary = json.loads((tmp_path / "results/crane/eval/summary.json").read_text())
+    assert summary["frames"] == 20
+    assert set(summary["status"]) <= {"reference", "ok", "retried", "reregistered"}
+    metrics = summary["metrics"]
+    assert metrics["overlap_pct"]["mean"] < 4.0
+    assert metrics["holdout_overlap"]["mean"] < 8.0

@@ -9,7 +9,9 @@ folders in place.
 
 from __future__ import annotations
 
+import copy
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -156,6 +158,39 @@ class Dataset:
     def silhouette_path(self, camera: str | int, frame: int) -> Path:
         """Path of the silhouette of one view and frame."""
         raise NotImplementedError
+
+    def without_views(self, names: Sequence[str], where: str = "holdout_views") -> Dataset:
+        """The same dataset with some cameras left out (held out of the fit).
+
+        Parameters
+        ----------
+        names : sequence of str
+            Camera names.
+        where : str
+            What to name in the error for an unknown camera.
+
+        Returns
+        -------
+        Dataset
+            A shallow copy whose ``cameras`` lack ``names`` (everything else shared).
+
+        Raises
+        ------
+        InputError
+            A name that is no camera of the dataset, or every camera left out.
+        """
+        known = [c.name for c in self.cameras]
+        for name in names:
+            if name not in known:
+                raise InputError(
+                    f"{where}: {self.root}: no camera named {name!r} (cameras: {', '.join(known)})"
+                )
+        kept = [c for c in self.cameras if c.name not in set(names)]
+        if not kept:
+            raise InputError(f"{where}: {self.root}: every camera is held out")
+        other = copy.copy(self)
+        other.cameras = kept
+        return other
 
     def silhouette(self, camera: str | int, frame: int) -> np.ndarray:
         """The silhouette of one view and frame as a ``(height, width)`` bool mask."""

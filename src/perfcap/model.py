@@ -1085,10 +1085,10 @@ def model_from_dataset(dataset, model_dir=None, **options) -> TrackingModel:
     Parameters
     ----------
     dataset : perfcap.dataset.Dataset
-        The dataset; its own ``model/`` folder wins.
+        The dataset, whose own ``model/`` folder is used by default.
     model_dir : path-like, optional
-        A model folder in the same layout (a registered model) used when the dataset
-        has none.
+        A model folder in the same layout (a registered model) used instead. (The
+        workflow passes one only for a dataset without a model: a supplied model wins.)
     **options
         ``n_patches``, ``respect_parts``, ``lloyd_iterations``, ``seed`` of
         :func:`build_model`.
@@ -1099,12 +1099,12 @@ def model_from_dataset(dataset, model_dir=None, **options) -> TrackingModel:
     """
     from perfcap.dataset import read_model
 
-    if dataset.has_model():
-        source = Path(dataset.root) / "model"
-        ref = dataset.model()
-    elif model_dir is not None:
+    if model_dir is not None:
         source = Path(model_dir)
         ref = read_model(source)
+    elif dataset.has_model():
+        source = Path(dataset.root) / "model"
+        ref = dataset.model()
     else:
         raise InputError(f"{Path(dataset.root) / 'model'}: no reference model (mesh.ply)")
     return build_model(

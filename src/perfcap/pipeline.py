@@ -51,7 +51,7 @@ def track_sequence(
         :func:`perfcap.hull.carve_hull`, :func:`perfcap.partition.partition_frame` and
         :class:`perfcap.track.TrackOptions`.
     model_dir : path-like, optional
-        A registered model folder, used when the dataset has no model of its own.
+        A registered model folder, used instead of the dataset's own model.
 
     Yields
     ------

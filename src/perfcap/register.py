@@ -154,6 +154,10 @@ class RegisterOptions:
     gate : float
         Largest distance paired by the uncovered-contour term, as a fraction of the
         median silhouette size (pixels of the larger side of its box).
+    uncovered_weight : float
+        Weight of the uncovered-contour term in the pose and shape fit, relative to the
+        outside term (the refinement weighs both alike): loose clothes fill the
+        silhouettes, and at full weight they inflate the body's girth everywhere.
     twist : float
         Weight of the prior against twisting a limb about its bone, m^2 per rad^2 (the
         data terms are mean squared contour distances in m^2).
@@ -185,6 +189,7 @@ class RegisterOptions:
     lambda_hull: float = 1.0
     silhouette_px: float = 2.0
     gate: float = 0.15
+    uncovered_weight: float = 0.5
     twist: float = 2.5e-5
     shape_prior: float = 4e-6
     limits: float = 1e-3
@@ -1405,7 +1410,12 @@ def hull_pairs(
 
 
 def silhouette_terms(
-    obs: Observation, posed: np.ndarray, normals: np.ndarray, faces: np.ndarray, options
+    obs: Observation,
+    posed: np.ndarray,
+    normals: np.ndarray,
+    faces: np.ndarray,
+    options,
+    uncovered_weight: float = 0.5,
 ) -> list[tuple[str, tuple]]:
     """The two-sided silhouette residuals at the posed mesh.
 
@@ -1422,7 +1432,7 @@ def silhouette_terms(
     n_contour = sum(len(c) for c in obs.contours)
     return [
         ("outside", (v, s, m, w / max(rim_weight, 1e-12))),
-        ("uncovered", (v2, s2, m2, w2 / max(n_contour, 1))),
+        ("uncovered", (v2, s2, m2, uncovered_weight * w2 / max(n_contour, 1))),
     ]
 
 
@@ -1580,12 +1590,30 @@ def _evaluate(subject, state, obs, options, lam_hull, gate, fit_shape, beta):
     """Posed mesh and residuals at a state."""
     posed, joints = pose(subject, state)
     normals = vertex_normals(posed, subject.faces)
-    parts = silhouette_terms(obs, posed, normals, subject.faces, options)
+    parts = silhouette_terms(obs, posed, normals, subject.faces, options, options.uncovered_weight)
     if lam_hull > 0:
         parts.append(("hull", hull_term(obs, posed, normals, lam_hull, gate)))
+    parts.append(("floor", floor_term(obs, posed)))
     res = _stack(parts)
     prior = prior_residuals(state, beta, subject.joints, options, fit_shape)
     return posed, joints, normals, res, prior
+
+
+#: Weight of the floor term (per vertex below the floor, over the mesh's vertex count).
+FLOOR_WEIGHT = 10.0
+
+
+def floor_term(obs: Observation, posed: np.ndarray) -> tuple:
+    """Vertices below the floor (the hull's lowest point) pushed up onto it.
+
+    A sole seen from the side is no rim, so the silhouette terms barely hold the feet
+    up; under a skirt nothing else does.
+    """
+    below = obs.floor - posed @ obs.up
+    v = np.flatnonzero(below > 0)
+    m = np.broadcast_to(-obs.up, (len(v), 3))
+    w = np.full(len(v), FLOOR_WEIGHT / len(posed))
+    return v, below[v], m, w
 
 
 def fit_pose_shape(

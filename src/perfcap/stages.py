@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -22,17 +23,28 @@ logger = logging.getLogger("perfcap")
 PathLike = str | os.PathLike
 
 
-def open_spec(spec: dict) -> Dataset:
-    """Open a dataset from ``{"path", "format", "frames"}`` (frames may be absent)."""
+def open_spec(spec: dict, holdout: bool = False) -> Dataset:
+    """Open a dataset from ``{"path", "format", "frames", "holdout"}``.
+
+    ``frames`` and ``holdout`` (camera names, ``evaluate.holdout_views``) may be absent.
+    The held-out views are left out of the dataset's cameras, so that no fitting stage
+    sees them, unless ``holdout`` is True (evaluation, plots).
+    """
     frames = tuple(spec["frames"]) if spec.get("frames") else None
-    return open_dataset(spec["path"], format=spec.get("format", "native"), frames=frames)
+    dataset = open_dataset(spec["path"], format=spec.get("format", "native"), frames=frames)
+    views = spec.get("holdout") or []
+    if views:
+        fitting = dataset.without_views(views, "evaluate.holdout_views")
+        if not holdout:
+            return fitting
+    return dataset
 
 
 def run_model(spec: dict, params: dict, out: PathLike, model_dir: PathLike | None = None) -> None:
     """Stage ``model``: prepare the reference model for tracking.
 
-    ``model_dir`` is a registered model folder (stage ``register``) used when the
-    dataset has no ``model/`` of its own.
+    ``model_dir`` is a registered model folder (stage ``register``), given by the
+    workflow for a dataset without a ``model/`` of its own.
     """
     from perfcap.model import model_from_dataset, save_model
 
@@ -483,6 +495,7 @@ def evaluate_frame(
     fit: dict,
     faces: np.ndarray,
     truth_mesh: tuple[np.ndarray, np.ndarray] | None = None,
+    holdout: Sequence[str] = (),
 ) -> dict[str, float | int | str]:
     """Metrics of one fitted frame (DESIGN.md section 7).
 
@@ -496,12 +509,16 @@ def evaluate_frame(
         Model topology.
     truth_mesh : (vertices, faces), optional
         The frame's ground-truth mesh if already read (else read here when it exists).
+    holdout : sequence of str
+        Views left out of the fit (``evaluate.holdout_views``): their overlap is
+        ``holdout_overlap``, not part of ``overlap_pct``.
 
     Returns
     -------
     dict
         ``frame``, ``status``, ``iterations``, ``track_seconds``, ``overlap_pct`` (mean
-        over the views with a silhouette) and ``overlap_<camera>``, and when ground truth
+        over the fitted views with a silhouette), ``holdout_overlap`` (mean over the
+        held-out ones, when any) and ``overlap_<camera>``, and when ground truth
         exists ``joint_mm``, ``surface_mm``, ``surface_p95_mm``; bone lengths
         ``bone_<part>_cm``.
     """
@@ -516,14 +533,16 @@ def evaluate_frame(
         "iterations": int(fit["iterations"]),
         "track_seconds": float(fit["seconds"]),
     }
-    errors = []
+    errors, held = [], []
     for cam, mask in zip(dataset.cameras, frame_masks(dataset, frame), strict=True):
         if mask is None:
             continue
         rendered = render_silhouette(cam, fit["vertices"], faces)
         row[f"overlap_{cam.name}"] = overlap_error(rendered, mask)
-        errors.append(row[f"overlap_{cam.name}"])
+        (held if cam.name in holdout else errors).append(row[f"overlap_{cam.name}"])
     row["overlap_pct"] = float(np.nanmean(errors)) if errors else float("nan")
+    if holdout:
+        row["holdout_overlap"] = float(np.nanmean(held)) if held else float("nan")
     truth = dataset.groundtruth_joints()
     if truth is not None and frame in set(truth[0].tolist()):
         index = int(np.flatnonzero(truth[0] == frame)[0])
@@ -566,10 +585,12 @@ def run_evaluate_frame(
     from perfcap.partition import load_targets
 
     tm = load_model(model)
-    dataset = open_spec(spec)
+    dataset = open_spec(spec, holdout=True)
     mesh_path = dataset.groundtruth_mesh_path(frame)
     truth = read_mesh(mesh_path)[:2] if mesh_path is not None else None
-    row = evaluate_frame(dataset, frame, load_fit(fit, tm.n_vertices), tm.faces, truth)
+    fitted = load_fit(fit, tm.n_vertices)
+    held = tuple(spec.get("holdout") or ())
+    row = evaluate_frame(dataset, frame, fitted, tm.faces, truth, holdout=held)
     parts_path = dataset.root / "groundtruth" / "mesh_parts.npy"
     if targets is not None and truth is not None and parts_path.is_file():
         t = load_targets(targets)
@@ -755,7 +776,8 @@ def run_frame_plots(
     from perfcap.model import load_model
     from perfcap.render import render_silhouette
 
-    dataset = open_spec(spec)
+    dataset = open_spec(spec, holdout=True)
+    held = set(spec.get("holdout") or ())
     tm = load_model(model)
     f = load_fit(fit, tm.n_vertices)
     masks = frame_masks(dataset, frame)
@@ -767,7 +789,7 @@ def run_frame_plots(
         masks,
         rendered,
         overlay,
-        [c.name for c in dataset.cameras],
+        [f"{c.name} (held out)" if c.name in held else c.name for c in dataset.cameras],
         title=f"{dataset.name}, frame {frame}: observed vs fitted silhouettes",
     )
     truth = dataset.groundtruth_joints()

@@ -107,6 +107,14 @@ $defs:
         items: {type: number, minimum: 0, maximum: 1}
         minItems: 3
         maxItems: 3
+  evaluate:
+    type: object
+    additionalProperties: false
+    properties:
+      holdout_views:
+        type: array
+        items: {type: string, minLength: 1}
+        uniqueItems: true
   register:
     type: object
     additionalProperties: false
@@ -125,6 +133,7 @@ $defs:
       lambda_hull: {type: number, minimum: 0}
       silhouette_px: {type: number, exclusiveMinimum: 0}
       gate: {type: number, exclusiveMinimum: 0}
+      uncovered_weight: {type: number, minimum: 0}
       twist: {type: number, minimum: 0}
       shape_prior: {type: number, minimum: 0}
       limits: {type: number, minimum: 0}
@@ -203,6 +212,7 @@ properties:
             partition: {$ref: "#/$defs/partition"}
             track: {$ref: "#/$defs/track"}
             register: {$ref: "#/$defs/register"}
+            evaluate: {$ref: "#/$defs/evaluate"}
       oneOf:
         - required: [path]
           not: {required: [synth]}
@@ -308,6 +318,7 @@ properties:
       lambda_hull: 1.0
       silhouette_px: 2.0
       gate: 0.15
+      uncovered_weight: 0.5
       twist: 2.5e-5
       shape_prior: 4.0e-6
       limits: 1.0e-3
@@ -316,3 +327,8 @@ properties:
       smoothness: 4.0
       max_overlap: 25.0
       seed: 0
+  evaluate:
+    $ref: "#/$defs/evaluate"
+    description: evaluation settings
+    default:
+      holdout_views: []

@@ -1,0 +1,267 @@
+"""First-frame registration: accuracy and time on synthetic first frames, tracking from the
+registered model against the true one, and the real crane through the workflow.
+
+Usage::
+
+    python benchmarks/bench_register.py [--workdir DIR] [--frames 30] [--size 640x480]
+        [--motions walk,jumping_jacks,...] [--no-track] [--no-crane] [--crane PATH]
+
+Tables:
+
+1. One row per (motion, rig): a built-in body with shape parameters drawn away from the
+   three builds (seeded per motion: gender, muscle, weight, stature 1.5-2.0 m, length
+   scales 0.92-1.08), its first frame taken mid-clip, on 8 clean ring views and on 4
+   noisy HumanEva-like views (3 blobs r<=10 px and 3 holes r<=6 px per view). Frame-0
+   joint error (mm, 14 joints), surface error (mm, fitted vertices to the true surface),
+   mean silhouette overlap error (%), stature (fitted / true) and seconds.
+2. The same sequences tracked for ``--frames`` frames from the registered model and from
+   the true model (``perfcap.pipeline.track_sequence``): mean joint error over the
+   tracked frames and their ratio (bar: 1.5).
+3. The real crane (``../shared/data/vlasic_crane``, frames 0-19, P matrices and
+   silhouettes only) through ``snakemake --cores 2``: register -> track -> evaluate;
+   mean overlap over the 8 views (bar 4 %), then again with ``Camera1`` held out: the
+   overlap of the 7 fitted views and of the held-out one (bar 8 %); wall times.
+
+Datasets are rendered into ``--workdir`` once and reused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+CRANE = REPO.parent / "shared" / "data" / "vlasic_crane"
+
+#: First frames mid-clip: (motion, first frame of the clip).
+MOTIONS = {
+    "walk": 12,
+    "jumping_jacks": 20,
+    "squat": 45,
+    "kick": 25,
+    "bend": 68,
+    "spin": 30,
+    "arms_cross": 45,
+}
+
+RIGS = {"8 clean": (8, False), "4 noisy": (4, True)}
+
+
+def shape_for(motion: str) -> dict:
+    """Shape parameters away from the three builds, seeded by the motion's name."""
+    rng = np.random.default_rng([sum(map(ord, motion)), 12])
+    shape = {
+        "gender": float(rng.uniform(0.0, 1.0)),
+        "muscle": float(rng.uniform(0.2, 0.8)),
+        "weight": float(rng.uniform(0.2, 0.9)),
+        "stature": float(rng.uniform(1.5, 2.0)),
+    }
+    for name in ("torso", "upper_arm", "forearm", "thigh", "shin", "shoulders"):
+        shape[name] = float(rng.uniform(0.92, 1.08))
+    return shape
+
+
+def make(root: Path, motion: str, rig: str, frames: int, size) -> Path:
+    """The cached synthetic dataset of a (motion, rig), with its true model."""
+    from perfcap.config import section_defaults
+    from perfcap.synth import write_synthetic_dataset
+
+    views, noisy = RIGS[rig]
+    out = root / f"{motion}_{views}v{'_noisy' if noisy else ''}_{size[0]}x{size[1]}_{frames}f"
+    if (out / "dataset.json").exists():
+        return out
+    p = section_defaults("synth")
+    p.update(
+        motion=motion,
+        start=MOTIONS[motion],
+        frames=frames,
+        width=size[0],
+        height=size[1],
+        shape=shape_for(motion),
+    )
+    if views == 4:
+        p["rig"] = "humaneva"
+    else:
+        p["cameras"] = views
+    if noisy:
+        p["noise"].update(blobs=3, blob_radius_px=10.0, holes=3, hole_radius_px=6.0)
+    write_synthetic_dataset(out, p, name=out.name)
+    return out
+
+
+def register_dataset(path: Path, out: Path) -> dict:
+    """Register frame 0 of a dataset into ``out`` (a model folder); the figures."""
+    from perfcap.dataset import open_dataset
+    from perfcap.evaluate import joint_error, surface_error
+    from perfcap.hull import carve_hull, write_hull
+    from perfcap.io import read_mesh
+    from perfcap.stages import frame_masks, run_register
+
+    ds = open_dataset(path)
+    masks = frame_masks(ds, 0)
+    hull = carve_hull(ds.cameras, masks, frame=0)
+    hull_path = out.parent / "hull.ply"
+    write_hull(hull_path, hull)
+    spec = {"path": str(path), "format": "native"}
+    from perfcap.config import section_defaults
+
+    start = time.perf_counter()
+    info = run_register(spec, 0, hull_path, section_defaults("register"), out)
+    seconds = time.perf_counter() - start
+    from perfcap.dataset import read_model
+
+    reg = read_model(out)
+    truth = ds.groundtruth_joints()[1][0]
+    tv, tf, _ = read_mesh(ds.groundtruth_mesh_path(0))
+    return {
+        "joint": 1000 * joint_error(reg.joints, truth),
+        "surface": 1000 * surface_error(reg.vertices, tv, tf)[0],
+        "overlap": info["mean_overlap_pct"],
+        "stature": info["shape"]["stature"],
+        "true_stature": ds.meta["synthetic"]["body"]["shape"]["stature"],
+        "seconds": seconds,
+    }
+
+
+def tracked_error(path: Path, model_dir: Path | None) -> float:
+    """Mean joint error (mm) over the tracked frames (not the first)."""
+    from perfcap.dataset import open_dataset
+    from perfcap.evaluate import joint_error
+    from perfcap.pipeline import track_sequence
+
+    ds = open_dataset(path)
+    truth = ds.groundtruth_joints()[1]
+    errors = [
+        1000 * joint_error(out.fit.state.joints, truth[out.frame])
+        for out in track_sequence(ds, model_dir=model_dir)
+    ]
+    return float(np.mean(errors))
+
+
+def run_crane(root: Path, crane: Path, holdout: list[str]) -> dict:
+    """The crane through ``snakemake --cores 2`` (optionally with held-out views)."""
+    name = "crane_holdout" if holdout else "crane"
+    work = root / name
+    work.mkdir(parents=True, exist_ok=True)
+    config = {"datasets": {"crane": {"path": str(crane), "format": "vlasic"}}}
+    if holdout:
+        config["datasets"]["crane"]["overrides"] = {"evaluate": {"holdout_views": holdout}}
+    (work / "config.yaml").write_text(yaml.safe_dump(config))
+    start = time.perf_counter()
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "snakemake",
+            "--cores",
+            "2",
+            "-q",
+            "-s",
+            str(REPO / "workflow" / "Snakefile"),
+            "--directory",
+            str(work),
+            "--configfile",
+            str(work / "config.yaml"),
+            "--replace-workflow-config",
+        ],
+        check=True,
+        stdout=subprocess.DEVNULL,
+    )
+    wall = time.perf_counter() - start
+    summary = json.loads((work / "results" / "crane" / "eval" / "summary.json").read_text())
+    register = json.loads((work / "results" / "crane" / "model" / "register.json").read_text())
+    metrics = summary["metrics"]
+    out = {
+        "wall": wall,
+        "overlap": metrics["overlap_pct"]["mean"],
+        "overlap_max": metrics["overlap_pct"]["max"],
+        "register_s": sum(register["seconds"].values()),
+        "register_overlap": register["mean_overlap_pct"],
+        "stature": register["shape"]["stature"],
+        "status": summary["status"],
+    }
+    if holdout:
+        out["holdout"] = metrics["holdout_overlap"]["mean"]
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--workdir", type=Path, default=Path("/tmp/bench_register"))
+    parser.add_argument("--frames", type=int, default=30)
+    parser.add_argument("--size", default="640x480")
+    parser.add_argument("--motions", default=",".join(MOTIONS))
+    parser.add_argument("--rigs", default=",".join(RIGS))
+    parser.add_argument("--no-track", action="store_true")
+    parser.add_argument("--no-crane", action="store_true")
+    parser.add_argument("--crane", type=Path, default=CRANE)
+    args = parser.parse_args()
+    size = tuple(int(x) for x in args.size.split("x"))
+    args.workdir.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+
+    print(f"Registration of frame 0, {size[0]}x{size[1]}, shapes away from the builds")
+    print(
+        f"{'motion':<14}{'rig':<9}{'joint mm':>9}{'surf mm':>8}{'overlap %':>10}"
+        f"{'stature':>14}{'seconds':>8}"
+    )
+    rows = []
+    for rig in args.rigs.split(","):
+        for motion in args.motions.split(","):
+            path = make(args.workdir, motion, rig, args.frames, size)
+            out = path.parent / f"{path.name}_registered" / "model"
+            try:
+                r = register_dataset(path, out)
+            except Exception as exc:  # a failed registration is a row, not the end
+                print(f"{motion:<14}{rig:<9}  failed: {exc}")
+                continue
+            rows.append((motion, rig, path, out, r))
+            print(
+                f"{motion:<14}{rig:<9}{r['joint']:9.1f}{r['surface']:8.1f}{r['overlap']:10.2f}"
+                f"{r['stature']:7.3f}/{r['true_stature']:.3f}{r['seconds']:8.1f}"
+            )
+    for rig in args.rigs.split(","):
+        sel = [r for m, g, _, _, r in rows if g == rig]
+        if sel:
+            print(
+                f"{'mean':<14}{rig:<9}{np.mean([r['joint'] for r in sel]):9.1f}"
+                f"{np.mean([r['surface'] for r in sel]):8.1f}"
+                f"{np.mean([r['overlap'] for r in sel]):10.2f}{'':>14}"
+                f"{np.mean([r['seconds'] for r in sel]):8.1f}"
+            )
+
+    if not args.no_track:
+        print(f"\nTracking {args.frames} frames from the registered model vs the true model")
+        print(f"{'motion':<14}{'rig':<9}{'registered':>11}{'true':>8}{'ratio':>7}")
+        for motion, rig, path, out, _ in rows:
+            registered = tracked_error(path, out)
+            true = tracked_error(path, None)
+            print(f"{motion:<14}{rig:<9}{registered:11.1f}{true:8.1f}{registered / true:7.2f}")
+
+    if not args.no_crane and (args.crane / "calibration").is_dir():
+        print("\nThe crane (frames 0-19, 8 views 1600x1200) through snakemake --cores 2")
+        plain = run_crane(args.workdir, args.crane, [])
+        held = run_crane(args.workdir, args.crane, ["Camera1"])
+        print(
+            f"all 8 views fitted: mean overlap {plain['overlap']:.2f}% (max frame "
+            f"{plain['overlap_max']:.2f}%), registration {plain['register_overlap']:.2f}% "
+            f"in {plain['register_s']:.1f} s, stature {plain['stature']:.3f} m, "
+            f"statuses {plain['status']}, wall {plain['wall']:.0f} s"
+        )
+        print(
+            f"Camera1 held out: fitted views {held['overlap']:.2f}%, Camera1 "
+            f"{held['holdout']:.2f}%, registration {held['register_s']:.1f} s, wall "
+            f"{held['wall']:.0f} s"
+        )
+    print(f"\n({time.perf_counter() - start:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

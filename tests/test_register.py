@@ -1,0 +1,234 @@
+"""First-frame registration (perfcap.register): geometry helpers, bars on synthetic first
+frames that break the tracker's own assumptions, and the one-line errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from perfcap import register as R
+from perfcap.config import section_defaults
+from perfcap.dataset import open_dataset
+from perfcap.errors import InputError
+from perfcap.evaluate import joint_error, surface_error
+from perfcap.hull import carve_hull
+from perfcap.io import read_mesh
+from perfcap.shape import Shape
+from perfcap.stages import frame_masks
+from perfcap.synth import write_synthetic_dataset
+
+WOMAN = {
+    "gender": 0.15,
+    "muscle": 0.35,
+    "weight": 0.7,
+    "stature": 1.56,
+    "thigh": 1.08,
+    "torso": 0.94,
+    "forearm": 1.05,
+}
+MAN = {
+    "gender": 0.9,
+    "muscle": 0.8,
+    "weight": 0.35,
+    "stature": 1.93,
+    "upper_arm": 1.1,
+    "shin": 0.93,
+    "shoulders": 1.1,
+}
+
+
+def synth(out: Path, frames: int = 1, **changes) -> Path:
+    """A synthetic dataset without its true model (the registration must make one)."""
+    p = section_defaults("synth")
+    noise = changes.pop("noise", None)
+    p.update(frames=frames, width=640, height=480, model=False, **changes)
+    if noise:
+        p["noise"] = {**p["noise"], **noise}
+    write_synthetic_dataset(out, p, name=out.name)
+    return out
+
+
+def register(path: Path, frame: int = 0, **options):
+    ds = open_dataset(path)
+    masks = frame_masks(ds, frame)
+    hull = carve_hull(ds.cameras, masks, frame=frame)
+    reg = R.register_frame(
+        ds.cameras,
+        masks,
+        hull.vertices,
+        hull.faces,
+        hull.normals,
+        ds.up,
+        hull.voxel_size,
+        frame,
+        R.RegisterOptions(**options),
+    )
+    truth = ds.groundtruth_joints()[1][frame]
+    tv, tf, _ = read_mesh(ds.groundtruth_mesh_path(frame))
+    return reg, 1000 * joint_error(reg.joints, truth), 1000 * surface_error(reg.vertices, tv, tf)[0]
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def test_segment_distances_against_brute_force():
+    rng = np.random.default_rng(0)
+    p1, q1, p2, q2 = (rng.normal(size=(50, 3)) for _ in range(4))
+    d = R.segment_distances(p1, q1, p2, q2)
+    t = np.linspace(0, 1, 401)
+    for k in range(50):
+        a = p1[k] + t[:, None] * (q1[k] - p1[k])
+        b = p2[k] + t[:, None] * (q2[k] - p2[k])
+        brute = np.min(np.linalg.norm(a[:, None] - b[None], axis=2))
+        assert d[k] == pytest.approx(brute, abs=5e-3)
+
+
+def test_state_from_joints_gives_back_a_rigid_motion_and_a_pose():
+    from perfcap.motion import axis_angle_matrix
+
+    body = R.shape_subject(Shape())
+    turn = axis_angle_matrix(np.array([0.3, 1.0, 0.2]), 1.1)
+    moved = body.joints @ turn.T + [0.2, -0.1, 0.3]
+    state = R.state_from_joints(body.joints, moved)
+    vertices, joints = R.pose(body, state)
+    np.testing.assert_allclose(joints, moved, atol=1e-9)
+    np.testing.assert_allclose(vertices, body.vertices @ turn.T + [0.2, -0.1, 0.3], atol=1e-9)
+
+
+def test_canonical_subject_is_a_rotation_and_poses_back():
+    from perfcap.motion import axis_angle_matrix
+
+    body = R.shape_subject(Shape())
+    turn = axis_angle_matrix(np.array([0.0, 1.0, 0.0]), -np.pi / 2)  # +Z up becomes +X up
+    world_v, world_j = body.vertices @ turn.T, body.joints @ turn.T
+    subject, rotation, origin = R.canonical_subject(world_v, body.faces, body.weights, world_j)
+    assert np.linalg.det(rotation) == pytest.approx(1.0)
+    # Canonical: the neck straight above the pelvis, the left hip on +X.
+    up = subject.joints[R.J["neck"]] - subject.joints[R.J["pelvis"]]
+    assert up[2] > 0.99 * np.linalg.norm(up)
+    assert subject.joints[R.J["hip_l"], 0] > 0
+    state = R.state_from_joints(subject.joints, world_j)
+    np.testing.assert_allclose(R.pose(subject, state)[0], world_v, atol=1e-9)
+
+
+def test_limit_violations_tell_a_kick_from_a_leg_thrown_backwards():
+    body = R.shape_subject(Shape())
+    rest = R.rest_articulated_state()
+    assert np.all(R.limit_violations(rest, body.joints) == 0.0)
+    forward = R.set_direction(rest, body.joints, R.J["hip_r"], R.J["knee_r"], [0, -1.0, -0.2])
+    assert np.sum(R.limit_violations(forward, body.joints)) == 0.0  # a kick
+    backward = R.set_direction(rest, body.joints, R.J["hip_r"], R.J["knee_r"], [0, 1.0, -0.2])
+    assert np.sum(R.limit_violations(backward, body.joints)) > 0.3
+
+
+def test_unpose_inverts_the_skinning():
+    body = R.shape_subject(Shape(stature=1.8))
+    rng = np.random.default_rng(1)
+    state = R.rest_articulated_state()
+    for j in (3, 4, 9, 10):
+        state = R.set_direction(state, body.joints, j, j + 1, rng.normal(size=3))
+    posed, _ = R.pose(body, state)
+    rest, _ = R.unpose(body, state, posed)
+    np.testing.assert_allclose(rest, body.vertices, atol=1e-9)
+
+
+# --------------------------------------------------------------------------- bars
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("name", "shape", "changes"),
+    [
+        # A 1.56 m woman mid-jump, arms above her head.
+        ("jacks", WOMAN, {"motion": "jumping_jacks", "start": 20}),
+        # A 1.93 m man on one leg, the other knee up.
+        ("kick", MAN, {"motion": "kick", "start": 25}),
+    ],
+)
+def test_registration_bars_on_8_clean_views(tmp_path, name, shape, changes):
+    reg, joint_mm, surface_mm = register(synth(tmp_path / name, shape=shape, **changes))
+    # Measured (benchmarks/bench_register.py): joint 5.8 / 10-14 mm, surface 1.3 / 1.7 mm,
+    # overlap 1.5 / 1.3 %; the issue's bars are 30 mm, 10 mm and 3 %.
+    assert joint_mm < 30.0
+    assert surface_mm < 5.0
+    assert reg.mean_overlap < 3.0
+    assert reg.shape.stature == pytest.approx(shape["stature"], abs=0.06)
+
+
+@pytest.mark.slow
+def test_registration_of_a_dressed_subject_in_a_y_up_world_through_a_lens(tmp_path):
+    """A skirt to the ankles (the surface between the legs belongs to no leg), +Y up,
+    barrel distortion, turned 40 degrees, walking."""
+    path = synth(
+        tmp_path / "dressed",
+        shape={**WOMAN, "stature": 1.7},
+        clothing=["skirt", "hair"],
+        up="+y",
+        distortion=[-0.2, 0.05, 5e-4, -5e-4, 0.0],
+        heading=40.0,
+        motion="walk",
+        start=12,
+    )
+    reg, joint_mm, surface_mm = register(path)
+    # The skirt hides the legs: the joints are looser than for a bare body.
+    assert joint_mm < 40.0
+    assert surface_mm < 10.0
+    assert reg.mean_overlap < 3.0
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def _sphere_views(tmp_path, radius: float, views: int):
+    import trimesh
+
+    from perfcap.render import render_silhouette
+    from perfcap.synth import make_rig
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=radius)
+    v = np.asarray(sphere.vertices) + [0, 0, 1.0]
+    volume = np.array([[-1.0, -1.0, 0.0], [1.0, 1.0, 2.0]])
+    cams = make_rig("ring", views, 4.0, [1.0], 320, 240, volume)
+    masks = [render_silhouette(c, v, np.asarray(sphere.faces)) for c in cams]
+    return cams, masks
+
+
+def test_too_few_views_and_a_hull_too_small_are_named_errors(tmp_path):
+    cams, masks = _sphere_views(tmp_path, 0.2, 4)
+    hull = carve_hull(cams, masks, frame=7)
+    args = (hull.vertices, hull.faces, hull.normals, "+z", hull.voxel_size, 7)
+    with pytest.raises(InputError, match=r"^register: frame 7: hull too small for a person"):
+        R.register_frame(cams, masks, *args)
+    empty = [m if k < 2 else np.zeros_like(m) for k, m in enumerate(masks)]
+    with pytest.raises(InputError, match=r"^register: frame 7: only 2 views see the subject"):
+        R.register_frame(cams, empty, *args)
+    with pytest.raises(InputError, match=r"^register: frame 7: unknown up axis 'up'"):
+        R.register_frame(cams, masks, *args[:3], "up", *args[4:])
+
+
+def test_no_plausible_fit_is_a_named_error(tmp_path):
+    """A 1.7 m tall, 0.5 m wide box is the size of a person but no pose explains it."""
+    import trimesh
+
+    from perfcap.render import render_silhouette
+    from perfcap.synth import make_rig
+
+    box = trimesh.creation.box(extents=[0.6, 0.6, 1.7])
+    v = np.asarray(box.vertices) + [0, 0, 0.85]
+    cams = make_rig("ring", 6, 4.0, [1.0, 2.0], 320, 240, v)
+    masks = [render_silhouette(c, v, np.asarray(box.faces)) for c in cams]
+    hull = carve_hull(cams, masks, frame=3)
+    with pytest.raises(InputError, match=r"^register: frame 3: no plausible fit \(mean"):
+        R.register_frame(
+            cams,
+            masks,
+            hull.vertices,
+            hull.faces,
+            hull.normals,
+            "+z",
+            hull.voxel_size,
+            3,
+            R.RegisterOptions(max_overlap=8.0, hypotheses=1, fits=1),
+        )

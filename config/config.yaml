@@ -110,6 +110,7 @@ track:
   retry: true
   recover: true
   lambda_s: 30.0
+  lambda_u: 0.0
   silhouette_px: 2.0
 
 # First-frame registration of the built-in body, for datasets without a model/ folder.

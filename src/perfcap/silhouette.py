@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 
 import numpy as np
 
@@ -52,11 +53,14 @@ class DistanceField:
     channels : (3, h, w) float32
         Distance in pixels from each pixel centre to the nearest silhouette pixel centre
         (0 inside), then its derivatives along ``u`` and ``v``.
+    contour : (n, 2) float
+        The silhouette's outer contour pixels (:func:`outer_contour`), image coordinates.
     """
 
     camera: object
     origin: np.ndarray
     channels: np.ndarray
+    contour: np.ndarray = dataclass_field(default_factory=lambda: np.zeros((0, 2)))
 
     @property
     def distance(self) -> np.ndarray:
@@ -94,8 +98,12 @@ def distance_field(camera, mask: np.ndarray, margin: float = 0.1) -> DistanceFie
     outside = (~mask[y0:y1, x0:x1]).astype(np.uint8)
     distance = cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     gv, gu = np.gradient(distance)
+    origin = np.array([x0, y0])
     return DistanceField(
-        camera=camera, origin=np.array([x0, y0]), channels=np.stack([distance, gu, gv])
+        camera=camera,
+        origin=origin,
+        channels=np.stack([distance, gu, gv]),
+        contour=outer_contour(outside == 0) + origin,
     )
 
 

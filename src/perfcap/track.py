@@ -208,6 +208,10 @@ class TrackOptions:
         the mean, over the rim vertices of every view, of the squared distance in metres
         by which a vertex projects outside the observed silhouette. 0 is the paper's
         hull-only data.
+    lambda_u : float
+        Weight of the uncovered-contour pull (``huang2013``, with the silhouette term):
+        observed contour that the fit leaves uncovered pulls the fit's outline out to it
+        (:func:`perfcap.silhouette.uncovered_residuals`), a mean over contour pixels.
     silhouette_px : float
         Pixel scale of the silhouette term's Cauchy weight
         (:func:`perfcap.silhouette.outside_residuals`).
@@ -237,6 +241,7 @@ class TrackOptions:
     retry: bool = True
     recover: bool = True
     lambda_s: float = 30.0
+    lambda_u: float = 0.0
     silhouette_px: float = 2.0
 
     @classmethod
@@ -398,6 +403,7 @@ class PatchModel:
     mean_edge: float
     rest_edges: np.ndarray = field(default_factory=lambda: np.zeros(len(SKELETON_EDGES)))
     rest_joints: np.ndarray = field(default_factory=lambda: np.zeros((N_JOINTS, 3)))
+    faces: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.int64))
 
     @property
     def n_patches(self) -> int:
@@ -526,6 +532,7 @@ def patch_model(model) -> PatchModel:
         beta0=np.asarray(model.beta0, dtype=np.float64),
         part_adjacency=adjacency15,
         mean_edge=float(model.mean_edge),
+        faces=np.asarray(model.faces, dtype=np.int64),
         rest_edges=skeleton_edge_lengths(np.asarray(model.joints, dtype=np.float64)),
         rest_joints=np.asarray(model.joints, dtype=np.float64),
     )
@@ -1425,6 +1432,8 @@ def fit_frame(
         silhouette = None
         if use_silhouettes:
             silhouette = outside_residuals(fields, *predictions, scale_px=opts.silhouette_px)
+            if opts.lambda_u > 0 and len(pm.faces):
+                silhouette = _with_uncovered(pm, fields, predictions, silhouette, opts)
         t15 = time.perf_counter()
         timings["silhouette"] += t15 - t1
         H, g, energy = normal_equations(pm, state, targets, assign, it_opts, bone_term, silhouette)
@@ -1457,6 +1466,42 @@ def fit_frame(
     status = "ok" if is_plausible(init, state, opts) and not exploded else "diverged"
     state.prior = init.without_prior() if status == "ok" else None
     return _result(pm, state, history, iterations, start, status, timings)
+
+
+#: The uncovered-contour term pairs contour pixels up to this fraction of the median
+#: silhouette size (pixels of its box's larger side) from the fit's outline.
+UNCOVERED_GATE = 0.15
+
+
+def _with_uncovered(pm: PatchModel, fields, predictions, silhouette, opts: TrackOptions):
+    """The silhouette residuals with the uncovered-contour pull added.
+
+    Observed contour that the fit leaves uncovered pulls the fit's outline out to it
+    (:func:`perfcap.silhouette.uncovered_residuals`), a mean over the contour pixels
+    weighted ``lambda_u`` (rescaled here so that the outside term's normaliser, the rim
+    weight, divides both alike).
+    """
+    from perfcap.silhouette import uncovered_residuals
+
+    vertex, offset, direction, weight, rim_weight = silhouette
+    cameras = [f.camera for f in fields]
+    contours = [f.contour for f in fields]
+    sizes = [max(np.ptp(c[:, 0]), np.ptp(c[:, 1])) if len(c) else 0.0 for c in contours]
+    gate = UNCOVERED_GATE * float(np.median(sizes))
+    v2, s2, m2, w2 = uncovered_residuals(
+        cameras, contours, *predictions, pm.faces, opts.silhouette_px, gate
+    )
+    n_contour = sum(len(c) for c in contours)
+    if len(v2) == 0 or rim_weight <= 0:
+        return silhouette
+    scale = (opts.lambda_u / opts.lambda_s) * rim_weight / max(n_contour, 1)
+    return (
+        np.concatenate([vertex, v2]),
+        np.concatenate([offset, s2]),
+        np.concatenate([direction, m2]),
+        np.concatenate([weight, scale * w2]),
+        rim_weight,
+    )
 
 
 def usable_targets(targets: Targets) -> Targets:

@@ -85,6 +85,7 @@ $defs:
       velocity: {type: number, minimum: 0}
       energy_jump: {type: number, exclusiveMinimum: 0}
       lambda_s: {type: number, minimum: 0}
+      lambda_u: {type: number, minimum: 0}
       silhouette_px: {type: number, exclusiveMinimum: 0}
   shape:
     type: object
@@ -302,6 +303,7 @@ properties:
       retry: true
       recover: true
       lambda_s: 30.0
+      lambda_u: 0.0
       silhouette_px: 2.0
   register:
     $ref: "#/$defs/register"

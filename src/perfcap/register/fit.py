@@ -1,0 +1,434 @@
+"""Step 3 of the registration: the pose and shape fit (Gauss-Newton with
+Levenberg-Marquardt damping on the pose and shape unknowns) and its residuals and
+priors."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from perfcap.articulated import (
+    N_UNKNOWNS,
+    ArticulatedState,
+    apply_update,
+    vertex_normals,
+)
+from perfcap.body import forward_kinematics
+from perfcap.register.subject import (
+    FORWARD,
+    LEFT,
+    LIMBS,
+    UP,
+    J,
+    Observation,
+    Subject,
+    pose,
+    shape_subject,
+)
+from perfcap.rotations import log_so3
+from perfcap.shape import PARAMETER_RANGES, SEGMENTS, Shape
+from perfcap.silhouette import (
+    outside_residuals,
+    uncovered_residuals,
+)
+from perfcap.skeleton import PART_JOINTS
+
+if TYPE_CHECKING:
+    from perfcap.register import RegisterOptions
+
+
+SHAPE_FIT: tuple[str, ...] = ("stature", *SEGMENTS, "gender", "muscle", "weight")
+"""Shape parameters the fit adjusts, in the order of its unknowns."""
+
+
+SHAPE_SIGMA: dict[str, float] = {
+    "stature": 0.3,
+    **{name: 0.08 for name in SEGMENTS},
+    "gender": 0.35,
+    "muscle": 0.35,
+    "weight": 0.35,
+}
+"""Prior standard deviation of each fitted shape parameter about MakeHuman's average."""
+
+
+SHAPE_STEP: dict[str, float] = {"stature": 1e-3, **{n: 1e-3 for n in SEGMENTS}}
+"""Finite-difference steps of the shape Jacobian (others: 1e-2)."""
+
+
+@dataclass
+class Residuals:
+    """Linearised residuals of one iteration, each ``sqrt(w) (s + m . dx_v)``.
+
+    ``vertex`` indexes the posed mesh, ``offset`` is ``s`` (metres), ``direction`` the
+    unit ``m`` and ``weight`` ``w`` (the term's lambda included).
+    """
+
+    vertex: np.ndarray
+    offset: np.ndarray
+    direction: np.ndarray
+    weight: np.ndarray
+    terms: dict = field(default_factory=dict)
+
+    def energy(self) -> float:
+        return float(np.sum(self.weight * self.offset**2))
+
+
+def _stack(parts: list[tuple[str, tuple]]) -> Residuals:
+    """Concatenate named ``(vertex, offset, direction, weight)`` blocks."""
+    terms = {}
+    blocks = []
+    for name, (v, s, m, w) in parts:
+        terms[name] = float(np.sum(w * s**2))
+        blocks.append((v, s, m, w))
+    v, s, m, w = (np.concatenate(x) for x in zip(*blocks, strict=True))
+    return Residuals(v.astype(np.int64), s, m, w, terms)
+
+
+def hull_pairs(
+    obs: Observation, posed: np.ndarray, normals: np.ndarray, gate: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each hull sample with its nearest posed vertex whose normal agrees (dot > 0.5)."""
+    from perfcap.articulated import nearest_agreeing
+
+    query, match, _ = nearest_agreeing(
+        cKDTree(posed), normals, obs.hull_points, obs.hull_normals, gate, 0.5
+    )
+    return query, match
+
+
+def silhouette_terms(
+    obs: Observation,
+    posed: np.ndarray,
+    normals: np.ndarray,
+    faces: np.ndarray,
+    options,
+    uncovered_weight: float = 0.5,
+) -> list[tuple[str, tuple]]:
+    """The two-sided silhouette residuals at the posed mesh.
+
+    Each side is a mean over everything it examined (satisfied pairs count as zeros):
+    the outside term over the rim (vertex, view) pairs, the uncovered term over the
+    observed contour pixels. Both energies are then mean squared contour distances in
+    m^2, comparable between datasets with different camera counts and resolutions.
+    """
+    v, s, m, w, rim_weight = outside_residuals(obs.fields, posed, normals, options.silhouette_px)
+    gate = float(options.gate * np.median(obs.sizes))
+    v2, s2, m2, w2 = uncovered_residuals(
+        obs.cameras, obs.contours, posed, normals, faces, options.silhouette_px, gate
+    )
+    n_contour = sum(len(c) for c in obs.contours)
+    return [
+        ("outside", (v, s, m, w / max(rim_weight, 1e-12))),
+        ("uncovered", (v2, s2, m2, uncovered_weight * w2 / max(n_contour, 1))),
+    ]
+
+
+def hull_term(
+    obs: Observation, posed: np.ndarray, normals: np.ndarray, weight: float, gate: float
+) -> tuple:
+    """Point-to-plane hull residuals ``n_y . (x_v - y)`` in the offset-direction form."""
+    query, match = hull_pairs(obs, posed, normals, gate)
+    n = obs.hull_normals[query]
+    s = np.einsum("ij,ij->i", posed[match] - obs.hull_points[query], n)
+    w = np.full(len(query), weight / max(len(obs.hull_points), 1))  # a mean over the samples
+    return match, s, n, w
+
+
+def residual_rows(
+    subject: Subject,
+    state: ArticulatedState,
+    joints: np.ndarray,
+    res: Residuals,
+) -> np.ndarray:
+    """Jacobian rows of the residuals w.r.t. the 48 pose unknowns, ``(m, 48)``.
+
+    Row ``i`` is ``m_i^T d x_{v_i} / d delta`` (see :mod:`perfcap.articulated`).
+    """
+    from perfcap.articulated import _residual_jacobian
+
+    return _residual_jacobian(
+        subject.vertices,
+        subject.weights,
+        subject.joints,
+        state,
+        joints,
+        res.vertex,
+        res.direction,
+        True,
+    )
+
+
+def _twist_axes(rest_joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Limb joints and their unit bone axes (rest pose), for :func:`twist_angles`."""
+    joints, axes = [], []
+    for upper, middle, end in LIMBS:
+        for joint, child in ((upper, middle), (middle, end)):
+            axis = rest_joints[J[child]] - rest_joints[J[joint]]
+            joints.append(J[joint])
+            axes.append(axis / np.linalg.norm(axis))
+    return np.asarray(joints), np.asarray(axes)
+
+
+def twist_angles(state: ArticulatedState, rest_joints: np.ndarray) -> np.ndarray:
+    """Twist of each limb joint's local rotation about its bone, radians, (8,)."""
+    joints, axes = _twist_axes(rest_joints)
+    return np.einsum("ja,ja->j", log_so3(state.local_rotations[joints]), axes)
+
+
+def limit_violations(state: ArticulatedState, rest_joints: np.ndarray) -> np.ndarray:
+    """How far each limb is beyond the generous limits of :func:`plausible_upper` and
+    :func:`plausible_lower`, per limit (0 within), in the torso's frame.
+
+    Silhouettes cannot tell a kick forward from a leg thrown backwards by a body facing
+    the other way; these limits can.
+    """
+    joints, glob = forward_kinematics(rest_joints, state.local_rotations, state.root_translation)
+    torso = glob[J["pelvis"]]
+    out = []
+    for chain in LIMBS:
+        a, b, c = (J[n] for n in chain)
+        leg = chain[0].startswith("hip")
+        side = 1.0 if chain[0].endswith("_l") else -1.0
+        upper = torso.T @ (joints[b] - joints[a])
+        lower = torso.T @ (joints[c] - joints[b])
+        upper /= max(np.linalg.norm(upper), 1e-12)
+        lower /= max(np.linalg.norm(lower), 1e-12)
+        lateral = side * (upper @ LEFT)
+        out.append(max(0.0, np.cos(np.deg2rad(150.0)) - upper @ lower))
+        if leg:
+            out += [
+                max(0.0, upper @ UP - 0.6),
+                max(0.0, -0.35 - lateral),
+                max(0.0, -0.6 - upper @ FORWARD),
+            ]
+            # A knee bends backwards only (undefined for a thigh along the forward axis).
+            fwd = FORWARD - (FORWARD @ upper) * upper
+            norm = np.linalg.norm(fwd)
+            out.append(max(0.0, lower @ fwd / norm - 0.25) if norm > 0.1 else 0.0)
+        else:
+            out += [max(0.0, -0.6 - lateral), max(0.0, -0.75 - upper @ FORWARD)]
+    return np.asarray(out)
+
+
+def prior_residuals(
+    state: ArticulatedState,
+    beta: np.ndarray,
+    subject_joints: np.ndarray,
+    options: RegisterOptions,
+    fit_shape: bool,
+) -> np.ndarray:
+    """Stacked prior residuals: limb twists, joint limits and, when fitting shape, the
+    shape prior."""
+    parts = [
+        np.sqrt(options.twist) * twist_angles(state, subject_joints),
+        np.sqrt(options.limits) * limit_violations(state, subject_joints),
+    ]
+    if fit_shape:
+        mean = np.array([_SHAPE_MEAN[n] for n in SHAPE_FIT])
+        sigma = np.array([SHAPE_SIGMA[n] for n in SHAPE_FIT])
+        parts.append(np.sqrt(options.shape_prior) * (beta - mean) / sigma)
+    return np.concatenate(parts)
+
+
+_SHAPE_MEAN = {
+    "stature": 1.7,
+    **{n: 1.0 for n in SEGMENTS},
+    "gender": 0.5,
+    "muscle": 0.5,
+    "weight": 0.5,
+}
+
+
+def shape_vector(shape: Shape) -> np.ndarray:
+    """The fitted parameters of a shape, in :data:`SHAPE_FIT` order."""
+    return np.array([getattr(shape, n) for n in SHAPE_FIT], dtype=np.float64)
+
+
+def vector_shape(beta: np.ndarray, base: Shape) -> Shape:
+    """A shape with the fitted parameters ``beta``, clipped to their ranges."""
+
+    values = {}
+    for name, value in zip(SHAPE_FIT, beta, strict=True):
+        low, high = PARAMETER_RANGES[name]
+        values[name] = float(np.clip(value, low, high))
+    return base.replace(**values)
+
+
+@dataclass(frozen=True)
+class PoseShapeFit:
+    """Result of :func:`fit_pose_shape`."""
+
+    subject: Subject
+    state: ArticulatedState
+    vertices: np.ndarray
+    joints: np.ndarray
+    energy: float
+    terms: dict
+    iterations: int
+
+
+def _evaluate(subject, state, obs, options, lam_hull, gate, fit_shape, beta):
+    """Posed mesh and residuals at a state."""
+    posed, joints = pose(subject, state)
+    normals = vertex_normals(posed, subject.faces)
+    parts = silhouette_terms(obs, posed, normals, subject.faces, options, options.uncovered_weight)
+    if lam_hull > 0:
+        parts.append(("hull", hull_term(obs, posed, normals, lam_hull, gate)))
+    parts.append(("floor", floor_term(obs, posed)))
+    res = _stack(parts)
+    prior = prior_residuals(state, beta, subject.joints, options, fit_shape)
+    return posed, joints, normals, res, prior
+
+
+#: Weight of the floor term (per vertex below the floor, over the mesh's vertex count).
+FLOOR_WEIGHT = 10.0
+
+
+def floor_term(obs: Observation, posed: np.ndarray) -> tuple:
+    """Vertices below the floor (the hull's lowest point) pushed up onto it.
+
+    A sole seen from the side is no rim, so the silhouette terms barely hold the feet
+    up; under a skirt nothing else does.
+    """
+    below = obs.floor - posed @ obs.up
+    v = np.flatnonzero(below > 0)
+    m = np.broadcast_to(-obs.up, (len(v), 3))
+    w = np.full(len(v), FLOOR_WEIGHT / len(posed))
+    return v, below[v], m, w
+
+
+def fit_pose_shape(
+    subject: Subject,
+    state: ArticulatedState,
+    obs: Observation,
+    options: RegisterOptions,
+    fit_shape: bool | None = None,
+) -> PoseShapeFit:
+    """Fit pose (and shape) to the silhouettes and hull (module docstring, step 3).
+
+    Parameters
+    ----------
+    subject : Subject
+        Starting body; with ``fit_shape`` its ``shape`` is the starting shape.
+    state : ArticulatedState
+        Starting pose (from :func:`search_pose`).
+    obs : Observation
+    options : RegisterOptions
+    fit_shape : bool, optional
+        Default ``options.shape and subject.shape is not None``.
+
+    Returns
+    -------
+    PoseShapeFit
+    """
+    if fit_shape is None:
+        fit_shape = options.shape and subject.shape is not None
+    beta = shape_vector(subject.shape) if fit_shape else np.zeros(0)
+    n_pose = N_UNKNOWNS
+    n = n_pose + len(beta)
+    e = subject.mean_edge
+    gate = 10.0 * e
+    mu = 1e-3
+    energy_terms: dict = {}
+    iterations = 0
+    torso_only = np.concatenate(
+        [np.arange(3), (3 + 3 * np.asarray(PART_JOINTS)[:, None] + np.arange(3)).ravel()]
+    )
+    for it in range(options.iterations):
+        iterations = it + 1
+        frac = it / max(options.iterations - 1, 1)
+        lam_hull = options.lambda_hull * (1.0 - 0.9 * frac)
+        posed, joints, normals, res, prior = _evaluate(
+            subject, state, obs, options, lam_hull, gate, fit_shape, beta
+        )
+        energy = res.energy() + float(prior @ prior)
+        energy_terms = dict(res.terms, prior=float(prior @ prior))
+        if len(res.vertex) == 0:
+            break
+        sw = np.sqrt(res.weight)
+        r = sw * res.offset
+        Jp = residual_rows(subject, state, joints, res) * sw[:, None]
+        blocks = [Jp]
+        # Shape columns by forward differences of the posed vertices.
+        shape_cols = []
+        release_shape = fit_shape and it >= options.iterations // 4
+        if fit_shape:
+            for k, name in enumerate(SHAPE_FIT):
+                h = SHAPE_STEP.get(name, 1e-2)
+                b2 = beta.copy()
+                b2[k] += h
+                trial = shape_subject(vector_shape(b2, subject.shape))
+                moved, _ = pose(trial, state)
+                dx = (moved[res.vertex] - posed[res.vertex]) / h
+                shape_cols.append(np.einsum("ij,ij->i", dx, res.direction) * sw)
+            blocks.append(np.column_stack(shape_cols))
+        Jr = np.hstack(blocks)
+        # Prior Jacobian by forward differences (cheap: a few small rotations).
+        prior_fn = _prior_function(subject, beta, options, fit_shape, state)
+        Jpr = _numeric_jacobian(prior_fn, np.zeros(n), prior)
+        H = Jr.T @ Jr + Jpr.T @ Jpr
+        g = Jr.T @ r + Jpr.T @ prior
+        free = np.arange(n)
+        if it < options.iterations // 5:
+            free = torso_only
+        elif not release_shape:
+            free = np.arange(n_pose)
+        elif fit_shape and it < options.iterations // 2:
+            free = np.concatenate([np.arange(n_pose), [n_pose]])  # stature first
+        Hf, gf = H[np.ix_(free, free)], g[free]
+        D = np.diag(Hf) + 1e-9 * max(float(np.mean(np.diag(Hf))), 1e-30)
+        anchor = posed[res.vertex]
+        accepted = False
+        for _ in range(8):
+            step = np.zeros(n)
+            step[free] = np.linalg.solve(Hf + mu * np.diag(D), -gf)
+            new_state = apply_update(state, step[:n_pose], subject.joints)
+            new_subject, new_beta = subject, beta
+            if fit_shape and np.any(step[n_pose:]):
+                new_beta = beta + step[n_pose:]
+                new_subject = shape_subject(vector_shape(new_beta, subject.shape))
+                new_beta = shape_vector(new_subject.shape)
+            moved, _ = pose(new_subject, new_state)
+            rr = res.offset + np.einsum("ij,ij->i", moved[res.vertex] - anchor, res.direction)
+            pr = prior_residuals(new_state, new_beta, new_subject.joints, options, fit_shape)
+            e_new = float(np.sum(res.weight * rr**2) + pr @ pr)
+            if np.isfinite(e_new) and e_new <= energy:
+                accepted = True
+                break
+            mu *= 10.0
+        if not accepted:
+            if it >= options.iterations // 2:
+                break
+            continue
+        mu = max(mu / 3.0, 1e-9)
+        move = float(np.max(np.linalg.norm(moved - posed, axis=1)))
+        state, subject, beta = new_state, new_subject, new_beta
+        if move < 0.02 * e and it > options.iterations // 2:
+            break
+    posed, joints = pose(subject, state)
+    return PoseShapeFit(subject, state, posed, joints, energy, energy_terms, iterations)
+
+
+def _prior_function(subject, beta, options, fit_shape, state):
+    """The prior residuals as a function of a step vector (for its Jacobian)."""
+    n_pose = N_UNKNOWNS
+
+    def f(step: np.ndarray) -> np.ndarray:
+        s = apply_update(state, step[:n_pose], subject.joints)
+        b = beta + step[n_pose:] if fit_shape else beta
+        return prior_residuals(s, b, subject.joints, options, fit_shape)
+
+    return f
+
+
+def _numeric_jacobian(f, x0: np.ndarray, f0: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """Forward-difference Jacobian of a vector function."""
+    out = np.empty((len(f0), len(x0)))
+    for k in range(len(x0)):
+        x = x0.copy()
+        x[k] += h
+        out[:, k] = (f(x) - f0) / h
+    return out

@@ -238,3 +238,40 @@ def test_no_plausible_fit_is_a_named_error(tmp_path):
             3,
             R.RegisterOptions(max_overlap=8.0, hypotheses=1, fits=1),
         )
+
+
+@pytest.mark.slow
+def test_tracking_from_the_registered_model_is_nearly_as_good_as_from_the_true_one(tmp_path):
+    from perfcap.pipeline import track_sequence
+    from perfcap.stages import run_register
+    from perfcap.hull import write_hull
+
+    path = synth(tmp_path / "track", frames=10, shape=MAN, motion="kick", start=25)
+    ds = open_dataset(path)
+    masks = frame_masks(ds, 0)
+    write_hull(tmp_path / "hull.ply", carve_hull(ds.cameras, masks, frame=0))
+    model = tmp_path / "registered"
+    run_register({"path": str(path)}, 0, tmp_path / "hull.ply", section_defaults("register"), model)
+    truth = ds.groundtruth_joints()[1]
+
+    def mean_error(model_dir):
+        errors = [
+            1000 * joint_error(o.fit.state.joints, truth[o.frame])
+            for o in track_sequence(ds, model_dir=model_dir)
+        ]
+        return float(np.mean(errors))
+
+    # The dataset has no model of its own: the true one is the synthetic body's.
+    from perfcap.dataset import write_model
+    from perfcap.shape import shaped_body
+    from perfcap.synth import make_sequence
+
+    p = section_defaults("synth")
+    p.update(frames=10, shape=MAN, motion="kick", start=25)
+    seq = make_sequence(p)
+    body = shaped_body(seq.shape, "track")
+    write_model(tmp_path / "true", seq.vertices(0, body), body.faces, seq.joints[0], body.weights)
+    registered, true = mean_error(model), mean_error(tmp_path / "true")
+    # Measured: 13-17 mm from the registered model, 3 mm from the true one: the
+    # registration's own 12-16 mm joint error carries over; the bar is 1.5x.
+    assert registered < TRACK_RATIO_BOUND * true

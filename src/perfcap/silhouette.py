@@ -321,23 +321,17 @@ def outside_residuals(
     )
 
 
-def uncovered_residuals(
+def uncovered_pairs(
     cameras: Sequence,
     contours: Sequence[np.ndarray],
     positions: np.ndarray,
     normals: np.ndarray,
     faces: np.ndarray,
-    scale_px: float = 2.0,
     gate_px: float = 50.0,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Linearised residuals pulling the model's outline out to uncovered silhouette contour.
-
-    In each view the model is rendered; every observed outer-contour pixel ``p`` that the
-    rendering does not cover is paired with the nearest model vertex on the rendered
-    outline (a rim vertex within a pixel of the rendering's boundary), and
-    its pixel offset ``e = u(x) - p`` becomes a metric residual ``s + m . dx`` with
-    ``s = |e| / |J_u^T g|`` and ``m = J_u^T g / |J_u^T g|`` (``g = e / |e|``): moving the
-    vertex by ``-s m`` brings its projection onto ``p`` to first order.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Observed contour pixels the rendered model leaves uncovered, each paired with the
+    nearest model vertex on the rendered outline (a rim vertex within a pixel of the
+    rendering's boundary) in that view.
 
     Parameters
     ----------
@@ -348,25 +342,24 @@ def uncovered_residuals(
     normals : (V, 3) float
     faces : (F, 3) int
         The model's triangles, for its rendering.
-    scale_px : float
-        Cauchy scale of the weight ``1 / (1 + (|e| / scale_px)^2)``.
     gate_px : float
         Pairs farther apart are dropped (a foreground blob far from the subject).
 
     Returns
     -------
     vertex : (m,) int
-    offset : (m,) float, metres
-    direction : (m, 3) float
-    weight : (m,) float
+    view : (m,) int
+        Index of the pair's camera.
+    target : (m, 2) float
+        The uncovered contour pixel ``(u, v)``.
     """
     import cv2
     from scipy.spatial import cKDTree
 
     from perfcap.render import render_silhouette
 
-    out = ([], [], [], [])
-    for camera, contour in zip(cameras, contours, strict=True):
+    out = ([], [], [])
+    for k, (camera, contour) in enumerate(zip(cameras, contours, strict=True)):
         if len(contour) == 0:
             continue
         rendered = render_silhouette(camera, positions, faces)
@@ -378,7 +371,7 @@ def uncovered_residuals(
         pixels, depth = camera.project(positions[rim])
         size = np.array([camera.width, camera.height])
         ok = (depth > 0) & np.all((pixels >= 0) & (pixels <= size - 1), axis=1)
-        rim, pixels, depth = rim[ok], pixels[ok], depth[ok]
+        rim, pixels = rim[ok], pixels[ok]
         if len(rim) == 0:
             continue
         # The outline: a band of a pixel either side of the rendering's boundary.
@@ -387,24 +380,83 @@ def uncovered_residuals(
         band = cv2.dilate(r8, kernel) > cv2.erode(r8, kernel)
         pi = np.rint(pixels).astype(np.intp)
         on_outline = band[pi[:, 1], pi[:, 0]]
-        rim, pixels, depth = rim[on_outline], pixels[on_outline], depth[on_outline]
+        rim, pixels = rim[on_outline], pixels[on_outline]
         if len(rim) == 0:
             continue
         dist, nearest = cKDTree(pixels).query(uncovered, distance_upper_bound=gate_px)
         hit = np.isfinite(dist) & (dist > 1e-9)
-        if not np.any(hit):
+        out[0].append(rim[nearest[hit]])
+        out[1].append(np.full(int(hit.sum()), k))
+        out[2].append(uncovered[hit])
+    if not out[0]:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2))
+    return tuple(np.concatenate(x) for x in out)
+
+
+def paired_residuals(
+    cameras: Sequence,
+    vertex: np.ndarray,
+    view: np.ndarray,
+    target: np.ndarray,
+    positions: np.ndarray,
+    scale_px: float = 2.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Linearised residuals of (vertex, contour pixel) pairs at the current positions.
+
+    The pixel offset ``e = u(x) - p`` becomes the metric residual ``s + m . dx`` with
+    ``s = |e| / |J_u^T g|`` and ``m = J_u^T g / |J_u^T g|`` (``g = e / |e|``): moving the
+    vertex by ``-s m`` brings its projection onto ``p`` to first order. Weighted by
+    ``1 / (1 + (|e| / scale_px)^2)``.
+
+    Returns
+    -------
+    vertex, offset (metres), direction (unit), weight : arrays of the kept pairs
+    """
+    out = ([], [], [], [])
+    for k, camera in enumerate(cameras):
+        sel = np.flatnonzero(view == k)
+        if len(sel) == 0:
             continue
-        nearest, dist, target = nearest[hit], dist[hit], uncovered[hit]
-        e = pixels[nearest] - target
+        x = positions[vertex[sel]]
+        pixels, depth = camera.project(x)
+        e = pixels - target[sel]
+        dist = np.linalg.norm(e, axis=1)
+        ok = (dist > 1e-9) & (depth > 0)
+        sel, x, e, dist, depth = sel[ok], x[ok], e[ok], dist[ok], depth[ok]
         g = e / dist[:, None]
-        jac = projection_jacobian(camera, positions[rim[nearest]], depth[nearest])
-        dr = np.einsum("nia,ni->na", jac, g)
+        dr = np.einsum("nia,ni->na", projection_jacobian(camera, x, depth), g)
         rate = np.linalg.norm(dr, axis=1)
         ok = rate > 1e-9
-        out[0].append(rim[nearest][ok])
+        out[0].append(vertex[sel][ok])
         out[1].append(dist[ok] / rate[ok])
         out[2].append(dr[ok] / rate[ok, None])
         out[3].append(1.0 / (1.0 + (dist[ok] / scale_px) ** 2))
     if not out[0]:
         return np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)), np.zeros(0)
     return tuple(np.concatenate(x) for x in out)
+
+
+def uncovered_residuals(
+    cameras: Sequence,
+    contours: Sequence[np.ndarray],
+    positions: np.ndarray,
+    normals: np.ndarray,
+    faces: np.ndarray,
+    scale_px: float = 2.0,
+    gate_px: float = 50.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Linearised residuals pulling the model's outline out to uncovered silhouette contour.
+
+    :func:`uncovered_pairs` then :func:`paired_residuals`: every observed outer-contour
+    pixel that the rendered model does not cover pulls the nearest vertex of the
+    rendered outline toward it.
+
+    Returns
+    -------
+    vertex : (m,) int
+    offset : (m,) float, metres
+    direction : (m, 3) float
+    weight : (m,) float
+    """
+    pairs = uncovered_pairs(cameras, contours, positions, normals, faces, gate_px)
+    return paired_residuals(cameras, *pairs, positions, scale_px)

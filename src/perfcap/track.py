@@ -1414,6 +1414,7 @@ def fit_frame(
     state = predict_state(pm, init, opts.velocity)
     sigma = opts.sigma_init * e
     iterations = 0
+    pairs = None  # the uncovered-contour term's pairs, found every UNCOVERED_EVERY iterations
     for it in range(opts.max_iterations):
         t0 = time.perf_counter()
         stiff = max(opts.stiffness_start * opts.stiffness_decay**it, 1.0)
@@ -1433,7 +1434,10 @@ def fit_frame(
         if use_silhouettes:
             silhouette = outside_residuals(fields, *predictions, scale_px=opts.silhouette_px)
             if opts.lambda_u > 0 and len(pm.faces):
-                silhouette = _with_uncovered(pm, fields, predictions, silhouette, opts)
+                reuse = pairs if it % UNCOVERED_EVERY else None
+                silhouette, pairs = _with_uncovered(
+                    pm, fields, predictions, silhouette, opts, reuse
+                )
         t15 = time.perf_counter()
         timings["silhouette"] += t15 - t1
         H, g, energy = normal_equations(pm, state, targets, assign, it_opts, bone_term, silhouette)
@@ -1473,35 +1477,51 @@ def fit_frame(
 UNCOVERED_GATE = 0.15
 
 
-def _with_uncovered(pm: PatchModel, fields, predictions, silhouette, opts: TrackOptions):
+#: Iterations between two renderings of the uncovered-contour term (the pairs found
+#: are kept, their residuals updated, in between). Measured with 3 on 30 frames of
+#: jumping jacks and the CMU clip: joint error 2.6-2.9 -> 5.0-5.2 mm (stale pairs pull
+#: outlines past their contour), so the pairs are found again every iteration.
+UNCOVERED_EVERY = 1
+
+
+def _with_uncovered(pm, fields, predictions, silhouette, opts, pairs):
     """The silhouette residuals with the uncovered-contour pull added.
 
     Observed contour that the fit leaves uncovered pulls the fit's outline out to it
-    (:func:`perfcap.silhouette.uncovered_residuals`), a mean over the contour pixels
-    weighted ``lambda_u`` (rescaled here so that the outside term's normaliser, the rim
-    weight, divides both alike).
+    (:func:`perfcap.silhouette.uncovered_pairs`, :func:`~perfcap.silhouette.paired_residuals`),
+    a mean over the contour pixels weighted ``lambda_u`` (rescaled here so that the
+    outside term's normaliser, the rim weight, divides both alike). ``pairs`` are the
+    pairs to reuse, or None to find them again (a rendering per view).
+
+    Returns
+    -------
+    silhouette : tuple
+        As :func:`perfcap.silhouette.outside_residuals` returns it.
+    pairs : tuple
+        The pairs used.
     """
-    from perfcap.silhouette import uncovered_residuals
+    from perfcap.silhouette import paired_residuals, uncovered_pairs
 
     vertex, offset, direction, weight, rim_weight = silhouette
     cameras = [f.camera for f in fields]
     contours = [f.contour for f in fields]
-    sizes = [max(np.ptp(c[:, 0]), np.ptp(c[:, 1])) if len(c) else 0.0 for c in contours]
-    gate = UNCOVERED_GATE * float(np.median(sizes))
-    v2, s2, m2, w2 = uncovered_residuals(
-        cameras, contours, *predictions, pm.faces, opts.silhouette_px, gate
-    )
+    if pairs is None:
+        sizes = [max(np.ptp(c[:, 0]), np.ptp(c[:, 1])) if len(c) else 0.0 for c in contours]
+        gate = UNCOVERED_GATE * float(np.median(sizes))
+        pairs = uncovered_pairs(cameras, contours, *predictions, pm.faces, gate)
+    v2, s2, m2, w2 = paired_residuals(cameras, *pairs, predictions[0], opts.silhouette_px)
     n_contour = sum(len(c) for c in contours)
     if len(v2) == 0 or rim_weight <= 0:
-        return silhouette
+        return silhouette, pairs
     scale = (opts.lambda_u / opts.lambda_s) * rim_weight / max(n_contour, 1)
-    return (
+    merged = (
         np.concatenate([vertex, v2]),
         np.concatenate([offset, s2]),
         np.concatenate([direction, m2]),
         np.concatenate([weight, scale * w2]),
         rim_weight,
     )
+    return merged, pairs
 
 
 def usable_targets(targets: Targets) -> Targets:

@@ -105,7 +105,7 @@ def silhouette_terms(
     normals: np.ndarray,
     faces: np.ndarray,
     options,
-    uncovered_weight: float = 0.5,
+    uncovered_weight: float = 1.0,
 ) -> list[tuple[str, tuple]]:
     """The two-sided silhouette residuals at the posed mesh.
 

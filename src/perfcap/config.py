@@ -1,6 +1,6 @@
 """Workflow configuration: validation against the JSON schema and per-dataset parameters.
 
-The schema (``workflow/schemas/config.schema.yaml``) is the single source of the
+The schema (``perfcap/schemas/config.schema.yaml``, package data) is the single source of the
 defaults: each top-level parameter section carries its full default object.
 A dataset's parameters are, from lowest to highest precedence, the schema
 default, the config's global section, the dataset's ``overrides`` and (for
@@ -15,7 +15,8 @@ from pathlib import Path
 
 from perfcap.errors import InputError
 
-SCHEMA_PATH = Path(__file__).resolve().parents[2] / "workflow" / "schemas" / "config.schema.yaml"
+#: Package data, so that a non-editable install (``pip install .``, a wheel) has it too.
+SCHEMA_PATH = Path(__file__).resolve().parent / "schemas" / "config.schema.yaml"
 
 
 @cache

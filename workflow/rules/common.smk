@@ -7,12 +7,12 @@ from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
 
-from perfcap.config import stage_params, validate_config
+from perfcap.config import SCHEMA_PATH, stage_params, validate_config
 from perfcap.dataset import frame_name, list_frames
 from perfcap.errors import InputError
 from perfcap.stages import report_frames
 
-CONFIG_SCHEMA = str(Path(workflow.basedir) / "schemas" / "config.schema.yaml")
+CONFIG_SCHEMA = str(SCHEMA_PATH)
 
 try:
     validate_config(config, CONFIG_SCHEMA)

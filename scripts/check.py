@@ -1,15 +1,16 @@
 """Rule `check`: validate a dataset and write its summary (fails on any problem)."""
 
 from perfcap.check import check_dataset, format_summary
-from perfcap.dataset import open_dataset
 from perfcap.errors import InputError
 from perfcap.io import atomic_output
 from perfcap.logs import run_stage
+from perfcap.stages import open_spec
 
 
 def main() -> None:
     spec = snakemake.params.dataset
-    dataset = open_dataset(spec["path"], format=spec["format"], frames=tuple(spec["frames"]))
+    # Every view, the held-out ones too: they are evaluated.
+    dataset = open_spec(spec, holdout=True)
     report = check_dataset(dataset, allow_missing=snakemake.params.allow_missing)
     summary = format_summary(dataset, report)
     if not report.ok:

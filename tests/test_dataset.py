@@ -119,6 +119,63 @@ def test_silhouettes_of_any_depth(tmp_path: Path, image_kind: str):
     np.testing.assert_array_equal(read_silhouette(path), mask)
 
 
+@pytest.mark.parametrize(
+    ("kind", "on", "off"),
+    [
+        ("0/1 8-bit", 1, 0),
+        ("0/1 16-bit", 1, 0),
+        ("8-bit values in 16 bits", 255, 0),
+        ("0/65535", 65535, 0),
+    ],
+)
+def test_masks_as_people_save_them(tmp_path: Path, kind: str, on: int, off: int):
+    mask = disc(30, 20, 12)
+    dtype = np.uint8 if "8-bit" in kind and "16" not in kind else np.uint16
+    path = tmp_path / "s.png"
+    cv2.imwrite(str(path), np.where(mask, on, off).astype(dtype))
+    assert cv2.imread(str(path), cv2.IMREAD_UNCHANGED).dtype == dtype
+    np.testing.assert_array_equal(read_silhouette(path), mask)
+
+
+def test_an_alpha_mask_with_0_1_alpha(tmp_path: Path):
+    mask = disc(30, 20, 12)
+    img = np.full((H, W, 4), 255, np.uint8)
+    img[..., 3] = mask
+    path = tmp_path / "s.png"
+    cv2.imwrite(str(path), img)
+    np.testing.assert_array_equal(read_silhouette(path), mask)
+
+
+def test_a_jpeg_mask_keeps_its_shape_through_compression_noise(tmp_path: Path):
+    mask = disc(30, 20, 12) | disc(12, 30, 6)
+    path = tmp_path / "s.jpg"
+    cv2.imwrite(str(path), np.where(mask, 255, 0).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, 60])
+    noisy = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    assert len(np.unique(noisy)) > 2  # the file really is noisy
+    read = read_silhouette(path)
+    # Only pixels on the contour may flip.
+    edge = mask ^ cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    assert not np.any((read != mask) & ~edge)
+
+
+def test_an_empty_mask_is_not_inverted(tmp_path: Path):
+    path = tmp_path / "s.png"
+    cv2.imwrite(str(path), np.zeros((H, W), np.uint8))
+    assert not read_silhouette(path).any()
+
+
+def test_an_inverted_mask_is_named(tmp_path: Path):
+    path = tmp_path / "s.png"
+    person = disc(30, 20, 12)
+    cv2.imwrite(str(path), np.where(person, 0, 255).astype(np.uint8))
+    with pytest.raises(InputError) as info:
+        read_silhouette(path)
+    covered = 100 * (1 - person.mean())
+    assert str(info.value).startswith(f"{path}: foreground covers {covered:.0f}% of the image")
+    assert "and 100% of its border" in str(info.value)
+    assert "inverted" in str(info.value)
+
+
 def errors_of(root: Path) -> list[str]:
     return check_dataset(NativeDataset(root)).errors
 
@@ -238,6 +295,59 @@ def test_cli_user_error_is_one_line(tmp_path: Path, capsys):
         capsys.readouterr().err
         == f"perfcap: error: {tmp_path / 'nowhere'}: dataset folder not found\n"
     )
+
+
+# --- the vlasic layout, written from tiny cameras ----------------------------------
+
+
+def vlasic(root: Path, scale: float = 1.0) -> Path:
+    """A 2-view, 2-frame dataset in Vlasic et al.'s layout; ``scale`` resizes the images
+    (not the calibration)."""
+    (root / "calibration").mkdir(parents=True)
+    (root / "silhouettes").mkdir()
+    for number, cam in enumerate(tiny_cameras(), start=1):
+        np.savetxt(root / "calibration" / f"Camera{number}.Pmat.cal", cam.projection_matrix)
+        for frame in (0, 1):
+            image = np.where(disc(30, 20, 10), 255, 0).astype(np.uint8)
+            size = (round(W * scale), round(H * scale))
+            image = cv2.resize(image, size, interpolation=cv2.INTER_NEAREST)
+            cv2.imwrite(str(root / "silhouettes" / f"Silhouette{number}_{frame:04d}.png"), image)
+    return root
+
+
+def test_vlasic_up_axis_and_frame_rate_from_the_config(tmp_path: Path):
+    root = vlasic(tmp_path / "v")
+    default = open_dataset(root, format="vlasic")
+    assert (default.up, default.fps) == ("+y", 30.0)
+    ds = open_dataset(root, format="vlasic", up="+z", fps=50.0)
+    assert (ds.up, ds.fps) == ("+z", 50.0)
+    with pytest.raises(InputError, match=rf"^{root}: up must be one of .*, got 'z'$"):
+        open_dataset(root, format="vlasic", up="z")
+    with pytest.raises(InputError, match=rf"^{root}: fps must be a positive number, got 0.0$"):
+        open_dataset(root, format="vlasic", fps=0.0)
+
+
+def test_up_and_fps_of_a_native_dataset_are_its_own(native: Path):
+    with pytest.raises(InputError, match=rf"^{native}: a native dataset's up axis and frame"):
+        open_dataset(native, up="+y")
+
+
+@pytest.mark.parametrize("scale", [0.5, 2.0])
+def test_vlasic_images_resized_against_the_calibration_are_named(tmp_path: Path, scale: float):
+    root = vlasic(tmp_path / "v", scale)
+    size = f"{round(W * scale)}x{round(H * scale)}"
+    with pytest.raises(InputError) as info:
+        open_dataset(root, format="vlasic")
+    message = str(info.value)
+    assert message.startswith("camera Camera1: principal point (32, 24) px is far from")
+    assert f"of its {size} silhouettes (Silhouette1_0000.png)" in message
+
+
+def test_the_cli_reads_a_vlasic_datasets_up_axis(tmp_path: Path, capsys):
+    root = vlasic(tmp_path / "v")
+    assert main(["check", str(root), "--format", "vlasic", "--up", "+z", "--fps", "50"]) == 0
+    out = capsys.readouterr().out
+    assert "+z" in out and "50" in out
 
 
 # --- the real Vlasic crane sequence -------------------------------------------------

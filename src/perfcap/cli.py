@@ -24,13 +24,14 @@ def _add_dataset_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--frames", nargs=2, type=int, metavar=("FIRST", "LAST"), help="inclusive frame range"
     )
+    parser.add_argument("--up", help="up axis of a vlasic dataset (default +y)")
+    parser.add_argument("--fps", type=float, help="frame rate of a vlasic dataset (default 30)")
 
 
 def _open(args: argparse.Namespace):
-    from perfcap.dataset import open_dataset
+    from perfcap.stages import open_spec
 
-    frames = tuple(args.frames) if args.frames else None
-    return open_dataset(args.dataset, format=args.format, frames=frames)
+    return open_spec(_spec(args), holdout=True)
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -114,7 +115,8 @@ def _stage_params(section: str, assignments: list[str] | None) -> dict:
 
 
 def _spec(args: argparse.Namespace) -> dict:
-    return {"path": args.dataset, "format": args.format, "frames": args.frames}
+    spec = {"path": args.dataset, "format": args.format, "frames": args.frames}
+    return {**spec, "up": args.up, "fps": args.fps}
 
 
 def _results(args: argparse.Namespace) -> Path:

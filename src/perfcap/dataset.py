@@ -52,11 +52,21 @@ class ReferenceModel:
     weights: np.ndarray | None
 
 
-def read_silhouette(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
-    """Read a silhouette image of any bit depth or channel count as a bool mask.
+#: A principal point farther than this fraction of the image size from its centre says
+#: the images were resized or cropped against the calibration (real lenses: < 0.05).
+PRINCIPAL_POINT_OFFSET = 0.2
 
-    Foreground is brighter than half the dtype's range (grey is the mean of the
-    colour channels, composited over black by alpha when there is one).
+#: A mask whose foreground covers more than this fraction of the image and of its border
+#: is taken to be inverted (a person seldom fills a view, let alone its edges).
+INVERTED_FRACTION = 0.5
+
+
+def read_silhouette(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Read a silhouette image as people save them, as a bool mask.
+
+    Any bit depth or channel count: 0/255 and 0/1 8-bit masks, 16-bit masks (0/65535 or
+    8-bit values), colour or alpha-channel images, JPEG masks with compression noise
+    (see :func:`threshold_image`).
 
     Parameters
     ----------
@@ -68,6 +78,12 @@ def read_silhouette(path: str | Path, shape: tuple[int, int] | None = None) -> n
     Returns
     -------
     (height, width) bool
+
+    Raises
+    ------
+    InputError
+        Missing or unreadable file, wrong size, or a mask that looks inverted (foreground
+        over more than :data:`INVERTED_FRACTION` of the image and of its border).
     """
     import cv2
 
@@ -82,14 +98,62 @@ def read_silhouette(path: str | Path, shape: tuple[int, int] | None = None) -> n
         raise InputError(
             f"{path}: image is {mask.shape[1]}x{mask.shape[0]}, expected {shape[1]}x{shape[0]}"
         )
+    inside, border = mask.mean(), border_fraction(mask)
+    if inside > INVERTED_FRACTION and border > INVERTED_FRACTION:
+        raise InputError(
+            f"{path}: foreground covers {100 * inside:.0f}% of the image and "
+            f"{100 * border:.0f}% of its border: an inverted mask? (the subject must be "
+            "the bright part)"
+        )
     return mask
 
 
-def threshold_image(image: np.ndarray) -> np.ndarray:
-    """Foreground mask of an image: grey brighter than half the dtype's range.
+def border_fraction(mask: np.ndarray) -> float:
+    """Fraction of a mask's one-pixel border that is foreground.
 
-    Grey is OpenCV's luminance of the colour channels, composited over black by
-    the alpha channel when there is one (2 or 4 channels).
+    Parameters
+    ----------
+    mask : (H, W) bool
+
+    Returns
+    -------
+    float in [0, 1]
+    """
+    edges = np.concatenate([mask[0], mask[-1], mask[1:-1, 0], mask[1:-1, -1]])
+    return float(edges.mean()) if edges.size else 0.0
+
+
+def value_range(channel: np.ndarray) -> float:
+    """The range of values a mask channel is written in.
+
+    1 for an integer image whose values are 0/1; 255 for a 16-bit image holding 8-bit
+    values; else the dtype's full range (1.0 for floats).
+
+    Parameters
+    ----------
+    channel : (H, W) uint8, uint16 or float32
+
+    Returns
+    -------
+    float
+    """
+    if channel.dtype == np.float32:
+        return 1.0
+    peak = int(channel.max()) if channel.size else 0
+    if peak <= 1:
+        return 1.0
+    if channel.dtype == np.uint16 and peak <= 255:
+        return 255.0
+    return float(np.iinfo(channel.dtype).max)
+
+
+def threshold_image(image: np.ndarray) -> np.ndarray:
+    """Foreground mask of an image: grey brighter than half its value range.
+
+    Grey is OpenCV's luminance of the colour channels, weighted by the alpha channel
+    when there is one (2 or 4 channels). Each channel's range is found by
+    :func:`value_range`, so 0/1 masks and 8-bit values in 16-bit files read as masks;
+    a threshold at half the range leaves JPEG compression noise out.
 
     Parameters
     ----------
@@ -103,22 +167,24 @@ def threshold_image(image: np.ndarray) -> np.ndarray:
     import cv2
 
     if image.dtype == bool:
-        image = image.astype(np.uint8)
+        return image.any(axis=2) if image.ndim == 3 else image.copy()
     if image.dtype not in (np.uint8, np.uint16, np.float32):
         # cvtColor takes only these; other depths are rare and converted once.
         full_in = np.iinfo(image.dtype).max if np.issubdtype(image.dtype, np.integer) else 1.0
         image = (image.astype(np.float64) / full_in).astype(np.float32)
-    full = float(np.iinfo(image.dtype).max) if image.dtype != np.float32 else 1.0
+    alpha = None
     if image.ndim == 2 or image.shape[2] == 1:
-        return image.reshape(image.shape[:2]) > full / 2
-    channels = image.shape[2]
-    if channels == 2:
+        grey = image.reshape(image.shape[:2])
+    elif image.shape[2] == 2:
         grey, alpha = image[..., 0], image[..., 1]
-    elif channels == 3:
-        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) > full / 2
+    elif image.shape[2] == 3:
+        grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     else:
         grey, alpha = cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY), image[..., 3]
-    return grey.astype(np.float32) * alpha.astype(np.float32) > 0.5 * full * full
+    level = grey.astype(np.float32) / value_range(grey)
+    if alpha is not None:
+        level = level * (alpha.astype(np.float32) / value_range(alpha))
+    return level > 0.5
 
 
 def write_silhouette(path: str | Path, mask: np.ndarray) -> None:
@@ -306,9 +372,13 @@ class VlasicDataset(Dataset):
         Inclusive frame range; by default every frame with a silhouette in the
         first view.
     fps : float
-        Frame rate (the published sequences run at 30 Hz).
+        Frame rate (the published sequences run at 30 Hz; config ``fps``).
     up : str
-        The world's up axis; these sequences are +Y up.
+        The world's up axis (the published sequences are +Y up; config ``up``).
+
+    Image sizes are checked against the calibration as far as a bare P matrix allows:
+    the principal point must lie within :data:`PRINCIPAL_POINT_OFFSET` of the image
+    centre (a resized or cropped silhouette moves it far off).
     """
 
     format = "vlasic"
@@ -328,6 +398,10 @@ class VlasicDataset(Dataset):
         files = sorted(calib_dir.glob("Camera*.Pmat.cal"), key=_camera_number)
         if not files:
             raise InputError(f"{calib_dir}: no Camera*.Pmat.cal files")
+        if up not in UP_AXES:
+            raise InputError(f"{self.root}: up must be one of {', '.join(UP_AXES)}, got {up!r}")
+        if not (np.isfinite(fps) and fps > 0):
+            raise InputError(f"{self.root}: fps must be a positive number, got {fps!r}")
         self.name = self.root.name
         self.fps = float(fps)
         self.up = up
@@ -352,6 +426,14 @@ class VlasicDataset(Dataset):
                 raise InputError(
                     f"{path}: projection matrix is not K [R | t] (residual {residual:.2g})"
                 )
+            centre = camera.K[:2, 2]
+            if np.any(np.abs(centre / size - 0.5) > PRINCIPAL_POINT_OFFSET):
+                raise InputError(
+                    f"camera {name}: principal point ({centre[0]:.0f}, {centre[1]:.0f}) px "
+                    f"is far from the centre of its {size[0]}x{size[1]} silhouettes "
+                    f"({self._silhouette_file(number, first_frame).name}): images resized "
+                    "or cropped against the calibration?"
+                )
             self.cameras.append(camera)
             self._numbers[name] = number
         first_view = available[_camera_number(files[0])]
@@ -369,7 +451,11 @@ class VlasicDataset(Dataset):
 
 
 def open_dataset(
-    path: str | Path, format: str = "native", frames: tuple[int, int] | None = None
+    path: str | Path,
+    format: str = "native",
+    frames: tuple[int, int] | None = None,
+    up: str | None = None,
+    fps: float | None = None,
 ) -> Dataset:
     """Open a dataset with the reader for its layout.
 
@@ -381,15 +467,27 @@ def open_dataset(
         Layout.
     frames : (first, last), optional
         Inclusive frame sub-range.
+    up : str, optional
+        Up axis of a ``vlasic`` dataset (default ``+y``); a native dataset has its own
+        in ``dataset.json``.
+    fps : float, optional
+        Frame rate of a ``vlasic`` dataset (default 30); native: ``dataset.json``.
 
     Returns
     -------
     Dataset
     """
     if format == "native":
+        if up is not None or fps is not None:
+            raise InputError(
+                f"{path}: a native dataset's up axis and frame rate are in its dataset.json "
+                "(up and fps are for the vlasic layout)"
+            )
         return NativeDataset(path, frames=frames)
     if format == "vlasic":
-        return VlasicDataset(path, frames=frames)
+        return VlasicDataset(
+            path, frames=frames, up="+y" if up is None else up, fps=30.0 if fps is None else fps
+        )
     raise InputError(f"unknown dataset format {format!r} (expected one of {', '.join(FORMATS)})")
 
 

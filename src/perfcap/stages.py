@@ -24,14 +24,21 @@ PathLike = str | os.PathLike
 
 
 def open_spec(spec: dict, holdout: bool = False) -> Dataset:
-    """Open a dataset from ``{"path", "format", "frames", "holdout"}``.
+    """Open a dataset from ``{"path", "format", "frames", "holdout", "up", "fps"}``.
 
-    ``frames`` and ``holdout`` (camera names, ``evaluate.holdout_views``) may be absent.
+    All but ``path`` may be absent: ``holdout`` (camera names, ``evaluate.holdout_views``),
+    ``up`` and ``fps`` (a ``vlasic`` dataset's, see :func:`perfcap.dataset.open_dataset`).
     The held-out views are left out of the dataset's cameras, so that no fitting stage
     sees them, unless ``holdout`` is True (evaluation, plots).
     """
     frames = tuple(spec["frames"]) if spec.get("frames") else None
-    dataset = open_dataset(spec["path"], format=spec.get("format", "native"), frames=frames)
+    dataset = open_dataset(
+        spec["path"],
+        format=spec.get("format", "native"),
+        frames=frames,
+        up=spec.get("up"),
+        fps=spec.get("fps"),
+    )
     views = spec.get("holdout") or []
     if views:
         fitting = dataset.without_views(views, "evaluate.holdout_views")

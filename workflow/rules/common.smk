@@ -83,11 +83,14 @@ def dataset_spec(wildcards):
     """Where and how a script opens the dataset, and the views held out of the fit (a
     change of them reruns every stage that reads the dataset)."""
     ds = wildcards.ds
+    entry = config["datasets"][ds]
     return {
         "path": dataset_dir(ds),
         "format": dataset_format(ds),
         "frames": dataset_frame_range(ds),
         "holdout": stage_params(config, ds, "evaluate", CONFIG_SCHEMA)["holdout_views"],
+        "up": entry.get("up"),
+        "fps": entry.get("fps"),
     }
 
 

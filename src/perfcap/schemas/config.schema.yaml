@@ -202,6 +202,8 @@ properties:
         path: {type: string, minLength: 1}
         format: {type: string, enum: [native, vlasic]}
         frames: {$ref: "#/$defs/frame_range"}
+        up: {type: string, enum: ["+x", "-x", "+y", "-y", "+z", "-z"]}
+        fps: {type: number, exclusiveMinimum: 0}
         synth: {$ref: "#/$defs/synth"}
         overrides:
           type: object

@@ -1,4 +1,5 @@
-"""Rule `check`: validate a dataset and write its summary (fails on any problem)."""
+"""Rules `check` and `check_frame`: validate a dataset's cameras, model and ground truth,
+or one frame's silhouettes, and write the summary (fails on any problem)."""
 
 from perfcap.check import check_dataset, format_summary
 from perfcap.errors import InputError
@@ -11,7 +12,9 @@ def main() -> None:
     spec = snakemake.params.dataset
     # Every view, the held-out ones too: they are evaluated.
     dataset = open_spec(spec, holdout=True)
-    report = check_dataset(dataset, allow_missing=snakemake.params.allow_missing)
+    report = check_dataset(
+        dataset, allow_missing=snakemake.params.allow_missing, frames=snakemake.params.frames
+    )
     summary = format_summary(dataset, report)
     if not report.ok:
         raise InputError(f"{len(report.errors)} problem(s), first: {report.errors[0]}")

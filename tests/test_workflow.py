@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pandas as pd
 import pytest
@@ -100,9 +101,68 @@ def test_bad_dataset_fails_in_check_naming_the_file(tmp_path: Path):
     write_config(tmp_path, {"datasets": {"rec": {"path": str(data)}}})
     run = snakemake(tmp_path)
     assert run.returncode != 0
-    log = (tmp_path / "results" / "rec" / "logs" / "check.log").read_text()
+    log = (tmp_path / "results" / "rec" / "logs" / "check" / "dataset.log").read_text()
     assert f"{data / 'cameras.json'}: 'cameras' must be a non-empty list" in log
     assert "Traceback" not in log
+
+
+def recorded(root: Path, frames: int = 4) -> Path:
+    """A small recorded dataset in the native layout (rendered once, then read in place)."""
+    from perfcap.config import section_defaults
+    from perfcap.synth import write_synthetic_dataset
+
+    p = section_defaults("synth")
+    p.update(frames=frames, cameras=4, width=320, height=240)
+    write_synthetic_dataset(root, p, name=root.name)
+    return root
+
+
+def planned_outputs(workdir: Path) -> set[str]:
+    """The outputs of every job a dry run would run."""
+    dry = snakemake(workdir, "-n")
+    assert dry.returncode == 0, dry.stderr[-2000:]
+    return {
+        line.split("output:", 1)[1].strip()
+        for line in (dry.stdout + dry.stderr).splitlines()
+        if line.strip().startswith("output:")
+    }
+
+
+def test_a_failing_check_stops_the_run_before_any_stage(tmp_path: Path):
+    data = recorded(tmp_path / "rec")
+    bad = sorted((data / "silhouettes").iterdir())[1] / "000002.png"
+    bad.write_bytes(b"not a png")
+    write_config(tmp_path, {"datasets": {"rec": {"path": str(data)}}})
+    run = snakemake(tmp_path)
+    assert run.returncode != 0
+    assert f"{bad}: unreadable image" in run.stdout + run.stderr
+    results = tmp_path / "results" / "rec"
+    assert not (results / "model.npz").exists()
+    assert not list(results.glob("hull/*.ply"))
+
+
+def test_a_corrected_silhouette_reruns_its_frame_and_what_follows(tmp_path: Path):
+    data = recorded(tmp_path / "rec")
+    write_config(
+        tmp_path, {"datasets": {"rec": {"path": str(data)}}, "hull": {"voxel_size": 0.015}}
+    )
+    assert snakemake(tmp_path).returncode == 0
+    assert planned_outputs(tmp_path) == set()
+    changed = sorted((data / "silhouettes").iterdir())[2] / "000002.png"
+    image = cv2.imread(str(changed), cv2.IMREAD_UNCHANGED)
+    image[0, 0] = 255 - image[0, 0]
+    cv2.imwrite(str(changed), image)
+    planned = planned_outputs(tmp_path)
+    hulls = {o for o in planned if "/hull/" in o}
+    assert hulls == {"results/rec/hull/000002.ply"}
+    assert "results/rec/check.txt" in planned
+    assert not any("model.npz" in o for o in planned)
+    tracked = {
+        o[len("results/rec/fit/") :][:6] for o in planned if o.startswith("results/rec/fit/")
+    }
+    assert tracked == {"000002", "000003"}
+    assert any(o.startswith("results/rec/eval/frames/000003") for o in planned)
+    assert not any(o.startswith("results/rec/eval/frames/000001") for o in planned)
 
 
 SMALL = {

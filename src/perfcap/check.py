@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -40,7 +42,10 @@ class CheckReport:
 
 
 def check_dataset(
-    dataset: Dataset, require_model: bool = False, allow_missing: bool = False
+    dataset: Dataset,
+    require_model: bool = False,
+    allow_missing: bool = False,
+    frames: Sequence[int] | None = None,
 ) -> CheckReport:
     """Read every input of a dataset once and report all problems.
 
@@ -53,15 +58,26 @@ def check_dataset(
     allow_missing : bool
         Accept absent silhouette files as missing views (the hull carves with the
         other views) instead of reporting them as errors.
+    frames : sequence of int, optional
+        The frames whose silhouettes are read (default: all; ``[]``: none, only the
+        cameras, the model and the ground truth). The workflow checks each frame apart,
+        so that a corrected silhouette reruns only its frame.
 
     Returns
     -------
     CheckReport
     """
     report = CheckReport()
-    for cam in dataset.cameras:
+    frames = dataset.frames if frames is None else [int(f) for f in frames]
+    for frame in frames:
+        try:
+            dataset.check_frame(frame)
+        except InputError as exc:
+            report.errors.append(str(exc))
+            return report
+    for cam in dataset.cameras if frames else []:
         fractions = []
-        for frame in dataset.frames:
+        for frame in frames:
             if allow_missing and not dataset.silhouette_path(cam.name, frame).exists():
                 report.missing.append((cam.name, frame))
                 continue
@@ -120,11 +136,13 @@ def format_summary(dataset: Dataset, report: CheckReport) -> str:
         f"cameras   {len(dataset.cameras)} at {', '.join(sizes)}",
     ]
     for cam in dataset.cameras:
-        cov = report.coverage.get(cam.name, float("nan"))
         dist = "distortion" if cam.has_distortion else "no distortion"
+        # A check of the cameras alone (no frame read) has no coverage to show.
+        cov = report.coverage.get(cam.name)
+        coverage = "" if cov is None else f"  silhouette {100 * cov:5.2f}%"
         lines.append(
             f"  {cam.name:<12} f={cam.K[0, 0]:8.1f} centre=({cam.centre[0]:+.2f}, "
-            f"{cam.centre[1]:+.2f}, {cam.centre[2]:+.2f}) m  silhouette {100 * cov:5.2f}%  {dist}"
+            f"{cam.centre[1]:+.2f}, {cam.centre[2]:+.2f}) m{coverage}  {dist}"
         )
     if report.missing:
         views = sorted({cam for cam, _ in report.missing})
@@ -136,6 +154,26 @@ def format_summary(dataset: Dataset, report: CheckReport) -> str:
     lines.append(f"truth     {report.groundtruth}")
     lines.append("status    ok" if report.ok else f"status    {len(report.errors)} problem(s)")
     return "\n".join(lines)
+
+
+def summarise_checks(dataset_check: str | Path, frame_checks: Sequence[str | Path]) -> str:
+    """The summary of a dataset whose cameras, model and frames passed their checks.
+
+    Parameters
+    ----------
+    dataset_check : path-like
+        The check of the cameras, model and ground truth (:func:`format_summary` of a
+        report without frames).
+    frame_checks : sequence of path-like
+        One passed check per frame.
+
+    Returns
+    -------
+    str
+        The dataset summary followed by one line counting the frames checked.
+    """
+    text = Path(dataset_check).read_text().rstrip("\n")
+    return f"{text}\nchecked   silhouettes of {len(frame_checks)} frame(s), one check each\n"
 
 
 def _ranges(values: list[int]) -> str:

@@ -527,6 +527,58 @@ def list_frames(path: str | Path, format: str = "native") -> list[int]:
     raise InputError(f"unknown dataset format {format!r} (expected one of {', '.join(FORMATS)})")
 
 
+def calibration_files(path: str | Path, format: str = "native") -> list[Path]:
+    """The files a dataset's cameras and frames are read from (no image is opened).
+
+    What every workflow stage reading the dataset depends on.
+
+    Parameters
+    ----------
+    path : path-like
+        Dataset folder.
+    format : {'native', 'vlasic'}
+
+    Returns
+    -------
+    list of Path
+        Native: ``dataset.json`` and ``cameras.json``; vlasic: every
+        ``calibration/Camera*.Pmat.cal``, in camera order.
+    """
+    root = Path(path)
+    if format == "native":
+        return [root / "dataset.json", root / "cameras.json"]
+    if format == "vlasic":
+        return sorted((root / "calibration").glob("Camera*.Pmat.cal"), key=_camera_number)
+    raise InputError(f"unknown dataset format {format!r} (expected one of {', '.join(FORMATS)})")
+
+
+def silhouette_files(path: str | Path, format: str, frame: int) -> list[Path]:
+    """The silhouette files of one frame that exist, in camera order (no image is opened).
+
+    A missing or unlisted view is left out: naming it is ``perfcap check``'s job.
+
+    Parameters
+    ----------
+    path : path-like
+        Dataset folder.
+    format : {'native', 'vlasic'}
+    frame : int
+
+    Returns
+    -------
+    list of Path
+    """
+    root = Path(path)
+    if format == "native":
+        entries = read_json(root / "cameras.json").get("cameras")
+        names = [str(e["name"]) for e in entries or [] if isinstance(e, dict) and "name" in e]
+        files = [root / "silhouettes" / name / f"{frame_name(frame)}.png" for name in names]
+    else:
+        numbers = [_camera_number(p) for p in calibration_files(root, format)]
+        files = [root / "silhouettes" / f"Silhouette{n}_{int(frame):04d}.png" for n in numbers]
+    return [f for f in files if f.is_file()]
+
+
 def read_cameras(path: str | Path) -> list[Camera]:
     """Read and validate ``cameras.json``.
 

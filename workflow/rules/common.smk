@@ -8,7 +8,7 @@ from pathlib import Path
 from snakemake.exceptions import WorkflowError
 
 from perfcap.config import SCHEMA_PATH, stage_params, validate_config
-from perfcap.dataset import frame_name, list_frames
+from perfcap.dataset import calibration_files, frame_name, list_frames, silhouette_files
 from perfcap.errors import InputError
 from perfcap.stages import report_frames
 
@@ -72,11 +72,76 @@ def dataset_frame_range(ds):
     return [frames[0], frames[-1]]
 
 
+def recorded_files(ds, frames=()):
+    """What a stage reading dataset ``ds`` depends on: the synthetic dataset's folder, or
+    a recorded dataset's calibration and the silhouettes of ``frames``.
+
+    Only files that exist: a missing one is for the check to name, in one line.
+    """
+    if is_synthetic(ds):
+        return [dataset_dir(ds)]
+    path, layout = dataset_dir(ds), dataset_format(ds)
+    try:
+        files = list(calibration_files(path, layout))
+        for frame in frames:
+            files += silhouette_files(path, layout, int(frame))
+    except InputError as exc:
+        raise WorkflowError(f"dataset {ds}: {exc}") from None
+    return [str(f) for f in files if f.is_file()]
+
+
 def dataset_input(wildcards):
-    """What a stage reading the dataset depends on: the synthetic dataset, if any."""
-    if is_synthetic(wildcards.ds):
-        return dataset_dir(wildcards.ds)
-    return []
+    """The dataset files of a whole-sequence stage (export, plots): calibration."""
+    return recorded_files(wildcards.ds)
+
+
+def model_files(ds):
+    """A recorded dataset's own reference model files (none for synthetic data)."""
+    folder = Path(dataset_dir(ds)) / "model"
+    if is_synthetic(ds) or not folder.is_dir():
+        return []
+    return [str(p) for p in sorted(folder.iterdir()) if p.is_file()]
+
+
+def check_input(wildcards):
+    """What the dataset check reads: the calibration and the reference model, if any."""
+    return {"dataset": dataset_input(wildcards), "model": model_files(wildcards.ds)}
+
+
+def frame_input(wildcards):
+    """The dataset files of one frame's stage: calibration and that frame's silhouettes
+    (a corrected silhouette reruns that frame's hull and what follows, nothing else)."""
+    return recorded_files(wildcards.ds, [wildcards.frame])
+
+
+def checked_frame(wildcards):
+    """``[frame]`` of a frame check, as an integer."""
+    return [int(wildcards.frame)]
+
+
+def frame_check_files(wildcards):
+    """Every frame's check."""
+    return [f"results/{wildcards.ds}/check/{f}.txt" for f in frame_names(wildcards.ds)]
+
+
+def checks(wildcards, frames=()):
+    """The checks a stage waits for: those of the cameras and model and of ``frames``
+    (the files the stage reads), and the whole dataset's as an ancient input.
+
+    Ancient, so that the dataset check, rerun because one file changed, reruns only the
+    stages reading that file. The stages' own checks are plain inputs because Snakemake
+    skips the other rerun reasons of a job below a rerun one that it reaches by ancient
+    inputs alone (snakemake 9 dag.update_needrun masks it).
+    """
+    ds = wildcards.ds
+    own = [f"results/{ds}/check/dataset.txt"]
+    own += [f"results/{ds}/check/{frame_name(f)}.txt" for f in frames]
+    return {"own_checks": own, "dataset_check": ancient(f"results/{ds}/check.txt")}
+
+
+def frame_checks(wildcards):
+    """The checks a frame's stage waits for (see :func:`checks`)."""
+    return checks(wildcards, [int(wildcards.frame)])
 
 
 def dataset_spec(wildcards):
@@ -139,8 +204,8 @@ def register_inputs(wildcards):
     inputs = {"hull": f"results/{ds}/hull/{frame_name(frame)}.ply"}
     if frame != first:
         inputs["first_hull"] = f"results/{ds}/hull/{frame_name(first)}.ply"
-    if is_synthetic(ds):
-        inputs["dataset"] = dataset_dir(ds)
+    inputs["dataset"] = recorded_files(ds, sorted({frame, first}))
+    inputs.update(checks(wildcards, sorted({frame, first})))
     return inputs
 
 
@@ -152,11 +217,11 @@ def register_frames(wildcards):
 def model_inputs(wildcards):
     """The reference model: the dataset's own, else the registered one."""
     ds = wildcards.ds
+    inputs = {"dataset": recorded_files(ds), **checks(wildcards)}
     if has_own_model(ds):
-        return {"dataset": dataset_input(wildcards)} if is_synthetic(ds) else {}
-    inputs = {"registered": f"results/{ds}/model/mesh.ply"}
-    if is_synthetic(ds):
-        inputs["dataset"] = dataset_dir(ds)
+        inputs["own"] = model_files(ds)
+        return inputs
+    inputs["registered"] = f"results/{ds}/model/mesh.ply"
     return inputs
 
 
@@ -226,8 +291,8 @@ def track_inputs(wildcards):
     prev = previous_fit(wildcards)
     if prev is None:
         return inputs
-    if is_synthetic(ds):
-        inputs["dataset"] = dataset_dir(ds)
+    inputs["dataset"] = frame_input(wildcards)
+    inputs.update(frame_checks(wildcards))
     inputs["previous"] = prev
     before = frame_before(ds, frame, 2)
     if before is not None:
@@ -251,8 +316,8 @@ def evaluate_frame_inputs(wildcards):
     """A frame's fit and the model (and the synthetic dataset, if any)."""
     ds = wildcards.ds
     inputs = {"fit": fit_path(ds, wildcards.frame), "model": f"results/{ds}/model.npz"}
-    if is_synthetic(ds):
-        inputs["dataset"] = dataset_dir(ds)
+    inputs["dataset"] = frame_input(wildcards)
+    inputs.update(frame_checks(wildcards))
     first = frame_before(ds, wildcards.frame) is None
     if not first and track_params(wildcards)["method"] == "huang2013":
         inputs["targets"] = f"results/{ds}/targets/{wildcards.frame}.npz"
@@ -283,8 +348,8 @@ def stage_benchmarks(wildcards):
 def export_inputs(wildcards):
     """Every fit, the model and the dataset (frame rate and up axis)."""
     inputs = {"fits": fits(wildcards.ds), "model": f"results/{wildcards.ds}/model.npz"}
-    if is_synthetic(wildcards.ds):
-        inputs["dataset"] = dataset_dir(wildcards.ds)
+    inputs["dataset"] = dataset_input(wildcards)
+    inputs.update(checks(wildcards))
     return inputs
 
 
@@ -295,9 +360,9 @@ def plot_inputs(wildcards):
         "metrics": f"results/{ds}/eval/metrics.csv",
         "fits": fits(ds),
         "model": f"results/{ds}/model.npz",
+        "dataset": dataset_input(wildcards),
+        **checks(wildcards),
     }
-    if is_synthetic(ds):
-        inputs["dataset"] = dataset_dir(ds)
     return inputs
 
 

@@ -3,7 +3,8 @@
 
 rule hull:
     input:
-        dataset_input,
+        unpack(frame_checks),
+        dataset=frame_input,
     output:
         "results/{ds}/hull/{frame}.ply",
     # Hulls feed the chain; evaluations and plots can wait.

@@ -37,9 +37,10 @@ rule plots:
 
 rule frame_plots:
     input:
+        unpack(frame_checks),
         fit="results/{ds}/fit/{frame}.npz",
         model="results/{ds}/model.npz",
-        dataset=dataset_input,
+        dataset=frame_input,
     output:
         overlay=report(
             "results/{ds}/plots/overlay_{frame}.png",

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+import trimesh
 
 from perfcap.cameras import Camera
 from perfcap.check import check_dataset
@@ -27,6 +29,7 @@ from perfcap.errors import InputError
 from perfcap.skeleton import JOINT_NAMES, N_JOINTS
 
 W, H = 64, 48
+N_VERTICES = 42  # of the tiny dataset's model, an icosphere
 
 
 def tiny_cameras() -> list[Camera]:
@@ -60,11 +63,12 @@ def native(tmp_path: Path) -> Path:
         for f in range(3):
             write_silhouette(root / "silhouettes" / cam.name / f"{f:06d}.png", disc(32, 24, 8))
     rng = np.random.default_rng(0)
-    verts = rng.normal(size=(10, 3))
-    faces = np.array([[0, 1, 2], [2, 3, 4], [5, 6, 7]])
-    weights = rng.uniform(size=(10, N_JOINTS))
+    # A closed, outward model at the origin with its joints inside: a valid one.
+    ball = trimesh.creation.icosphere(subdivisions=1, radius=0.15)
+    weights = rng.uniform(size=(N_VERTICES, N_JOINTS))
     weights /= weights.sum(axis=1, keepdims=True)
-    write_model(root / "model", verts, faces, rng.normal(size=(N_JOINTS, 3)), weights)
+    joints = rng.uniform(-0.05, 0.05, size=(N_JOINTS, 3))
+    write_model(root / "model", ball.vertices, ball.faces, joints, weights)
     write_groundtruth_joints(root, np.arange(3), np.zeros((3, N_JOINTS, 3)))
     return root
 
@@ -78,7 +82,8 @@ def test_native_round_trip(native: Path):
         np.testing.assert_allclose(a.R, b.R, atol=1e-12)
     np.testing.assert_array_equal(ds.silhouette("cam1", 2), disc(32, 24, 8))
     model = ds.model()
-    assert model.vertices.shape == (10, 3) and model.weights.shape == (10, N_JOINTS)
+    assert model.vertices.shape == (N_VERTICES, 3)
+    assert model.weights.shape == (N_VERTICES, N_JOINTS)
     frames, joints = ds.groundtruth_joints()
     assert joints.shape == (3, N_JOINTS, 3)
     assert check_dataset(ds).ok
@@ -265,10 +270,10 @@ def test_bad_model_files(native: Path):
         NativeDataset(native).model()
     data["joints"][-1]["parent"] = "knee_r"
     skel.write_text(json.dumps(data))
-    np.savez(native / "model" / "skinning.npz", weights=np.ones((10, 3)))
-    with pytest.raises(InputError, match=r"skinning.npz: weights must have shape \(10, 15\)"):
+    np.savez(native / "model" / "skinning.npz", weights=np.ones((N_VERTICES, 3)))
+    with pytest.raises(InputError, match=r"skinning.npz: weights must have shape \(42, 15\)"):
         NativeDataset(native).model()
-    np.savez(native / "model" / "skinning.npz", labels=np.full(10, 2))
+    np.savez(native / "model" / "skinning.npz", labels=np.full(N_VERTICES, 2))
     with pytest.raises(InputError, match="labels must name non-leaf joints only"):
         NativeDataset(native).model()
     (native / "model" / "mesh.ply").write_bytes(b"ply\nformat nonsense\n")
@@ -409,3 +414,112 @@ def test_crane_bad_calibration_file(crane_dir: Path, tmp_path: Path):
     bad.write_text("1 2 x 4\n" * 3)
     with pytest.raises(InputError, match=rf"^{bad}: calibration file has non-numeric entries$"):
         open_dataset(root, format="vlasic")
+
+
+# --- a supplied reference model is validated ---------------------------------------
+
+
+@pytest.fixture(scope="module")
+def kicking(tmp_path_factory) -> Path:
+    """4 views of a first frame with a knee lifted (not left-right symmetric), with its
+    true model."""
+    from perfcap.config import section_defaults
+    from perfcap.synth import write_synthetic_dataset
+
+    root = tmp_path_factory.mktemp("model") / "kick"
+    p = section_defaults("synth")
+    p.update(frames=1, cameras=4, width=320, height=240, motion="kick", start=25)
+    write_synthetic_dataset(root, p, name="kick")
+    return root
+
+
+def with_model(kicking: Path, tmp_path: Path, change) -> Path:
+    """A copy of the kick dataset (silhouettes linked) whose model ``change`` edits."""
+    import shutil
+
+    from perfcap.dataset import read_model, write_model
+
+    root = tmp_path / "ds"
+    shutil.copytree(kicking, root, ignore=shutil.ignore_patterns("silhouettes"))
+    (root / "silhouettes").symlink_to(kicking / "silhouettes")
+    model = read_model(kicking / "model")
+    vertices, faces, joints = change(model.vertices.copy(), model.faces.copy(), model.joints.copy())
+    write_model(root / "model", vertices, faces, joints, model.weights)
+    return root
+
+
+def model_errors(root: Path) -> list[str]:
+    return check_dataset(NativeDataset(root)).errors
+
+
+def test_the_true_model_passes(kicking: Path):
+    assert model_errors(kicking) == []
+
+
+def test_an_open_mesh_is_named(kicking: Path, tmp_path: Path):
+    root = with_model(kicking, tmp_path, lambda v, f, j: (v, f[10:], j))
+    (error,) = model_errors(root)
+    assert re.fullmatch(
+        rf"{root / 'model' / 'mesh.ply'}: the mesh is not closed \(\d+ boundary edges\)", error
+    )
+
+
+def test_an_inward_mesh_is_named(kicking: Path, tmp_path: Path):
+    root = with_model(kicking, tmp_path, lambda v, f, j: (v, f[:, ::-1], j))
+    (error,) = model_errors(root)
+    assert error.startswith(
+        f"{root / 'model' / 'mesh.ply'}: the faces point inward (signed volume -"
+    )
+
+
+def test_a_joint_outside_the_mesh_is_named(kicking: Path, tmp_path: Path):
+    def move(v, f, j):
+        j[JOINT_NAMES.index("wrist_l")] += [0.0, 0.0, 0.3]
+        return v, f, j
+
+    root = with_model(kicking, tmp_path, move)
+    (error,) = model_errors(root)
+    assert re.fullmatch(
+        rf"{root / 'model' / 'mesh.ply'}: joints outside the mesh: wrist_l \d+\.\d cm", error
+    )
+
+
+def test_a_misplaced_model_says_by_how_much(kicking: Path, tmp_path: Path):
+    shift = np.array([0.3, 0.0, 0.0])
+    root = with_model(kicking, tmp_path, lambda v, f, j: (v + shift, f, j + shift))
+    (error,) = model_errors(root)
+    match = re.fullmatch(
+        rf"{root / 'model' / 'mesh.ply'}: (\d+)% of the model's vertices project outside the "
+        r"frame-0 silhouettes; its projection is (\d+) cm off the silhouette in cam\d+",
+        error,
+    )
+    assert match, error
+    assert 20 <= int(match.group(2)) <= 40  # the 30 cm shift, seen across some view
+
+
+def test_a_mirrored_model_is_named(kicking: Path, tmp_path: Path):
+    def mirror(v, f, j):
+        across = j[JOINT_NAMES.index("shoulder_l")] - j[JOINT_NAMES.index("shoulder_r")]
+        n = across / np.linalg.norm(across)
+        c = v.mean(axis=0)
+        # Reflected geometry, faces re-wound to stay outward, joint names kept.
+        return v - 2 * ((v - c) @ n)[:, None] * n, f[:, ::-1], j - 2 * ((j - c) @ n)[:, None] * n
+
+    root = with_model(kicking, tmp_path, mirror)
+    (error,) = model_errors(root)
+    assert "project outside the frame-0 silhouettes" in error
+    assert error.endswith("mirrored left-right?")
+
+
+def test_weight_rows_not_summing_to_one_are_named(kicking: Path, tmp_path: Path):
+    from perfcap.dataset import read_model
+    from perfcap.io import save_npz
+
+    root = with_model(kicking, tmp_path, lambda v, f, j: (v, f, j))
+    weights = read_model(root / "model").weights.copy()
+    weights[7] *= 0.5
+    save_npz(root / "model" / "skinning.npz", {"weights": weights})
+    (error,) = model_errors(root)
+    assert error == (
+        f"{root / 'model' / 'skinning.npz'}: weight rows must sum to 1 (1 do not; row 7 sums to 0.5)"
+    )

@@ -100,6 +100,19 @@ def check_dataset(
         except InputError as exc:
             report.errors.append(str(exc))
             report.model = "unreadable"
+        else:
+            where = dataset.root / "model" / "mesh.ply"
+            problems = model_problems(model, where)
+            if not problems:
+                first = dataset.frames[0]
+                try:
+                    masks = [dataset.silhouette(c.name, first) for c in dataset.cameras]
+                except InputError:
+                    # A bad first-frame silhouette is that frame's check to name.
+                    masks = None
+                if masks is not None:
+                    problems = placement_problems(model, where, dataset.cameras, masks, first)
+            report.errors += problems
     elif require_model:
         report.errors.append(f"{dataset.root / 'model' / 'mesh.ply'}: reference model not found")
     try:
@@ -123,6 +136,138 @@ def check_dataset(
     if parts:
         report.groundtruth = ", ".join(parts)
     return report
+
+
+#: A supplied model with more than this fraction of its vertices outside some view's
+#: silhouette of the first frame (by more than :data:`PLACEMENT_EDGES` mean edges) is
+#: not registered to the first frame.
+MAX_OUTSIDE = 0.1
+
+#: Tolerance of the placement check and of a joint outside the mesh, in mean edge
+#: lengths of the model (a silhouette's edge noise and a rig's joint placement stay
+#: well within it).
+PLACEMENT_EDGES = 2.0
+
+
+def mean_edge_length(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Mean length of a triangle mesh's edges (each counted once per face side).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float, metres
+    faces : (F, 3) int
+
+    Returns
+    -------
+    float, metres
+    """
+    tri = vertices[faces]
+    return float(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).mean())
+
+
+def model_problems(model, where: Path) -> list[str]:
+    """What is wrong with a supplied model's surface and skeleton, one line each.
+
+    The mesh must be closed, consistently oriented and outward (positive volume); every
+    joint inside it, within :data:`PLACEMENT_EDGES` mean edges.
+
+    Parameters
+    ----------
+    model : perfcap.dataset.ReferenceModel
+    where : Path
+        The mesh file, named in the messages.
+
+    Returns
+    -------
+    list of str
+    """
+    import trimesh
+
+    from perfcap.skeleton import JOINT_NAMES
+
+    mesh = trimesh.Trimesh(model.vertices, model.faces, process=False)
+    if not mesh.is_watertight:
+        boundary = int(np.sum(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)))
+        return [f"{where}: the mesh is not closed ({boundary} boundary edges)"]
+    if not mesh.is_winding_consistent:
+        return [f"{where}: the faces are not consistently oriented"]
+    if mesh.volume <= 0:
+        return [
+            f"{where}: the faces point inward (signed volume {mesh.volume:.3f} m^3): "
+            "flip their winding"
+        ]
+    tolerance = PLACEMENT_EDGES * mean_edge_length(model.vertices, model.faces)
+    depth = trimesh.proximity.signed_distance(mesh, model.joints)  # > 0 inside
+    outside = np.flatnonzero(depth < -tolerance)
+    if len(outside):
+        names = ", ".join(f"{JOINT_NAMES[j]} {100 * -depth[j]:.1f} cm" for j in outside)
+        return [f"{where}: joints outside the mesh: {names}"]
+    return []
+
+
+def placement_problems(
+    model, where: Path, cameras: Sequence, masks: Sequence, frame: int
+) -> list[str]:
+    """Whether a supplied model is registered to the first frame's silhouettes.
+
+    More than :data:`MAX_OUTSIDE` of its vertices outside some silhouette is an error
+    that says by how much the model is off: the largest shift, over the views, between
+    the centre of its projection and the silhouette's (converted to metres at the
+    model's depth), and whether its mirror image (left and right swapped about its
+    centre) fits better.
+
+    Parameters
+    ----------
+    model : perfcap.dataset.ReferenceModel
+    where : Path
+        The mesh file, named in the message.
+    cameras : sequence of Camera
+    masks : sequence of (H, W) bool
+        The first frame's silhouettes, one per camera.
+    frame : int
+        The first frame, named in the message.
+
+    Returns
+    -------
+    list of str
+    """
+    from perfcap.recovery import outside_fraction
+    from perfcap.silhouette import distance_fields
+    from perfcap.skeleton import JOINT_NAMES
+
+    fields = distance_fields(list(cameras), list(masks))
+    tolerance = PLACEMENT_EDGES * mean_edge_length(model.vertices, model.faces)
+    outside = outside_fraction(fields, model.vertices, tolerance)
+    if outside <= MAX_OUTSIDE:
+        return []
+    shift, view = 0.0, ""
+    for cam, mask in zip(cameras, masks, strict=True):
+        v, u = np.nonzero(mask)
+        pixels, depth = cam.project(model.vertices)
+        if len(u) == 0 or not np.all(depth > 0):
+            continue
+        focal = float(np.sqrt(abs(np.linalg.det(cam.K[:2, :2]))))
+        offset = np.linalg.norm(pixels.mean(axis=0) - [u.mean(), v.mean()])
+        metres = float(offset * np.median(depth) / focal)
+        if metres > shift:
+            shift, view = metres, cam.name
+    message = (
+        f"{where}: {100 * outside:.0f}% of the model's vertices project outside the "
+        f"frame-{frame} silhouettes; its projection is {100 * shift:.0f} cm off the "
+        f"silhouette in {view}"
+    )
+    left, right = JOINT_NAMES.index("shoulder_l"), JOINT_NAMES.index("shoulder_r")
+    across = model.joints[left] - model.joints[right]
+    normal = across / max(np.linalg.norm(across), 1e-12)
+    centre = model.vertices.mean(axis=0)
+    mirrored = model.vertices - 2.0 * ((model.vertices - centre) @ normal)[:, None] * normal
+    mirror_outside = outside_fraction(fields, mirrored, tolerance)
+    if mirror_outside < 0.5 * outside:
+        message += (
+            f"; its mirror image fits better ({100 * mirror_outside:.0f}% outside): "
+            "mirrored left-right?"
+        )
+    return [message]
 
 
 def format_summary(dataset: Dataset, report: CheckReport) -> str:

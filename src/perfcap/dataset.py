@@ -667,8 +667,13 @@ def read_model(model_dir: str | Path) -> ReferenceModel:
             )
         if not np.all(np.isfinite(w)) or w.min() < 0:
             raise InputError(f"{skin_path}: weights must be finite and non-negative")
-        if np.abs(w.sum(axis=1) - 1.0).max() > 1e-3:
-            raise InputError(f"{skin_path}: weight rows must sum to 1")
+        error = np.abs(w.sum(axis=1) - 1.0)
+        if error.max() > 1e-3:
+            row = int(np.argmax(error))
+            raise InputError(
+                f"{skin_path}: weight rows must sum to 1 ({int(np.sum(error > 1e-3))} do not; "
+                f"row {row} sums to {w[row].sum():.4g})"
+            )
         weights = np.empty_like(w)
         weights[:, order] = w
         labels = parts_from_weights(weights)

@@ -104,8 +104,12 @@ def model_files(ds):
 
 
 def check_input(wildcards):
-    """What the dataset check reads: the calibration and the reference model, if any."""
-    return {"dataset": dataset_input(wildcards), "model": model_files(wildcards.ds)}
+    """What the dataset check reads: the calibration and the reference model, if any,
+    with the first frame's silhouettes (a supplied model must be registered to them)."""
+    ds = wildcards.ds
+    own = model_files(ds)
+    first = dataset_frames(ds)[:1] if own else []
+    return {"dataset": recorded_files(ds, first), "model": own}
 
 
 def frame_input(wildcards):

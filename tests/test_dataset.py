@@ -521,5 +521,6 @@ def test_weight_rows_not_summing_to_one_are_named(kicking: Path, tmp_path: Path)
     save_npz(root / "model" / "skinning.npz", {"weights": weights})
     (error,) = model_errors(root)
     assert error == (
-        f"{root / 'model' / 'skinning.npz'}: weight rows must sum to 1 (1 do not; row 7 sums to 0.5)"
+        f"{root / 'model' / 'skinning.npz'}: weight rows must sum to 1 "
+        "(1 do not; row 7 sums to 0.5)"
     )

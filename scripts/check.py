@@ -12,9 +12,7 @@ def main() -> None:
     spec = snakemake.params.dataset
     # Every view, the held-out ones too: they are evaluated.
     dataset = open_spec(spec, holdout=True)
-    report = check_dataset(
-        dataset, allow_missing=snakemake.params.allow_missing, frames=snakemake.params.frames
-    )
+    report = check_dataset(dataset, frames=snakemake.params.frames)
     summary = format_summary(dataset, report)
     if not report.ok:
         raise InputError(f"{len(report.errors)} problem(s), first: {report.errors[0]}")

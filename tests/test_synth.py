@@ -139,7 +139,10 @@ def test_cli_synth_then_check(tmp_path: Path, capsys):
     err = capsys.readouterr().err
     assert "camera cam01, frame 0:" in err and "silhouette file not found" in err
     assert main(["check", str(out), "--allow-missing"]) == 0
-    assert "missing   2 silhouette(s) accepted as missing views (cam01)" in capsys.readouterr().out
+    assert (
+        "missing   2 silhouette(s) missing or unreadable, skipped as missing views (cam01)"
+        in capsys.readouterr().out
+    )
     assert main(["synth", "--out", str(out), "--set", "noise.blobs=-1"]) == 2
     assert capsys.readouterr().err.strip() == (
         "perfcap: error: synth.noise.blobs: -1 is less than the minimum of 0"

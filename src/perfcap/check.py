@@ -56,8 +56,9 @@ def check_dataset(
     require_model : bool
         Report a missing reference model as an error.
     allow_missing : bool
-        Accept absent silhouette files as missing views (the hull carves with the
-        other views) instead of reporting them as errors.
+        Accept missing or unreadable silhouettes as missing views (the hull carves with
+        the other views) instead of reporting them as errors; also implied by the
+        dataset's ``missing_views = "skip"`` policy.
     frames : sequence of int, optional
         The frames whose silhouettes are read (default: all; ``[]``: none, only the
         cameras, the model and the ground truth). The workflow checks each frame apart,
@@ -75,16 +76,17 @@ def check_dataset(
         except InputError as exc:
             report.errors.append(str(exc))
             return report
+    skip = allow_missing or dataset.missing_views == "skip"
     for cam in dataset.cameras if frames else []:
         fractions = []
         for frame in frames:
-            if allow_missing and not dataset.silhouette_path(cam.name, frame).exists():
-                report.missing.append((cam.name, frame))
-                continue
             try:
                 mask = dataset.silhouette(cam.name, frame)
             except InputError as exc:
-                report.errors.append(f"camera {cam.name}, frame {frame}: {exc}")
+                if skip:
+                    report.missing.append((cam.name, frame))
+                else:
+                    report.errors.append(f"camera {cam.name}, frame {frame}: {exc}")
                 continue
             fraction = float(mask.mean())
             if fraction == 0.0:
@@ -292,7 +294,8 @@ def format_summary(dataset: Dataset, report: CheckReport) -> str:
     if report.missing:
         views = sorted({cam for cam, _ in report.missing})
         lines.append(
-            f"missing   {len(report.missing)} silhouette(s) accepted as missing views "
+            f"missing   {len(report.missing)} silhouette(s) missing or unreadable, skipped as "
+            "missing views "
             f"({', '.join(views)})"
         )
     lines.append(f"model     {report.model}")

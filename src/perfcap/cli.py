@@ -25,6 +25,12 @@ def _add_dataset_args(parser: argparse.ArgumentParser) -> None:
         "--frames", nargs=2, type=int, metavar=("FIRST", "LAST"), help="inclusive frame range"
     )
     parser.add_argument("--up", help="up axis of a vlasic dataset (default +y)")
+    parser.add_argument(
+        "--missing-views",
+        choices=("error", "skip"),
+        help="a missing or unreadable silhouette is an error or a skipped view (default: "
+        "the dataset's own policy, error unless its dataset.json says skip)",
+    )
     parser.add_argument("--fps", type=float, help="frame rate of a vlasic dataset (default 30)")
 
 
@@ -116,7 +122,7 @@ def _stage_params(section: str, assignments: list[str] | None) -> dict:
 
 def _spec(args: argparse.Namespace) -> dict:
     spec = {"path": args.dataset, "format": args.format, "frames": args.frames}
-    return {**spec, "up": args.up, "fps": args.fps}
+    return {**spec, "up": args.up, "fps": args.fps, "missing_views": args.missing_views}
 
 
 def _results(args: argparse.Namespace) -> Path:
@@ -276,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--allow-missing",
         action="store_true",
-        help="accept absent silhouettes as missing views instead of errors",
+        help="accept missing or unreadable silhouettes as missing views (--missing-views skip)",
     )
     p.set_defaults(func=cmd_check)
 

@@ -52,6 +52,9 @@ class ReferenceModel:
     weights: np.ndarray | None
 
 
+#: Missing-view policies (config ``datasets.<name>.missing_views``).
+MISSING_VIEWS = ("error", "skip")
+
 #: A principal point farther than this fraction of the image size from its centre says
 #: the images were resized or cropped against the calibration (real lenses: < 0.05).
 PRINCIPAL_POINT_OFFSET = 0.2
@@ -211,6 +214,9 @@ class Dataset:
     fps: float
     up: str
     format: str
+    #: What a missing or unreadable silhouette is (:data:`MISSING_VIEWS`): ``error``
+    #: (named, the default) or ``skip`` (the frame is carved and tracked without it).
+    missing_views: str = "error"
 
     def camera(self, camera: str | int) -> Camera:
         """Look a camera up by name or index."""
@@ -339,6 +345,12 @@ class NativeDataset(Dataset):
         if self.up not in UP_AXES:
             raise InputError(
                 f"{meta_path}: up must be one of {', '.join(UP_AXES)}, got {self.up!r}"
+            )
+        self.missing_views = str(meta.get("missing_views", "error"))
+        if self.missing_views not in MISSING_VIEWS:
+            raise InputError(
+                f"{meta_path}: missing_views must be one of {', '.join(MISSING_VIEWS)}, "
+                f"got {self.missing_views!r}"
             )
         if frames is not None:
             sub_first, sub_last = _frame_range(frames, "config frames")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perfcap.dataset import Dataset, open_dataset
+from perfcap.dataset import MISSING_VIEWS, Dataset, open_dataset
 from perfcap.errors import InputError
 
 logger = logging.getLogger("perfcap")
@@ -24,9 +24,11 @@ PathLike = str | os.PathLike
 
 
 def open_spec(spec: dict, holdout: bool = False) -> Dataset:
-    """Open a dataset from ``{"path", "format", "frames", "holdout", "up", "fps"}``.
+    """Open a dataset from ``{"path", "format", "frames", "holdout", "up", "fps",
+    "missing_views"}``.
 
-    All but ``path`` may be absent: ``holdout`` (camera names, ``evaluate.holdout_views``),
+    All but ``path`` may be absent: ``missing_views`` (``error`` or ``skip``, see
+    :func:`frame_masks`), ``holdout`` (camera names, ``evaluate.holdout_views``),
     ``up`` and ``fps`` (a ``vlasic`` dataset's, see :func:`perfcap.dataset.open_dataset`).
     The held-out views are left out of the dataset's cameras, so that no fitting stage
     sees them, unless ``holdout`` is True (evaluation, plots).
@@ -39,6 +41,14 @@ def open_spec(spec: dict, holdout: bool = False) -> Dataset:
         up=spec.get("up"),
         fps=spec.get("fps"),
     )
+    # The config's policy wins over the dataset's own (dataset.json, "error" by default).
+    policy = spec.get("missing_views")
+    if policy is not None:
+        if policy not in MISSING_VIEWS:
+            raise InputError(
+                f"missing_views must be one of {', '.join(MISSING_VIEWS)}, got {policy!r}"
+            )
+        dataset.missing_views = policy
     views = spec.get("holdout") or []
     if views:
         fitting = dataset.without_views(views, "evaluate.holdout_views")
@@ -68,14 +78,28 @@ def run_model(spec: dict, params: dict, out: PathLike, model_dir: PathLike | Non
 
 
 def frame_masks(dataset: Dataset, frame: int) -> list[np.ndarray | None]:
-    """Silhouettes of a frame in camera order; ``None`` where a view's file is absent."""
+    """Silhouettes of a frame in camera order, under the dataset's missing-view policy.
+
+    With ``dataset.missing_views == "error"`` a missing or unreadable silhouette raises
+    :class:`InputError` naming the file; with ``"skip"`` it is ``None`` (a missing view:
+    the hull is carved and the fit made with the others) and a warning names it.
+    """
     dataset.check_frame(frame)
-    return [
-        dataset.silhouette(cam.name, frame)
-        if dataset.silhouette_path(cam.name, frame).exists()
-        else None
-        for cam in dataset.cameras
-    ]
+    masks: list[np.ndarray | None] = []
+    for cam in dataset.cameras:
+        try:
+            masks.append(dataset.silhouette(cam.name, frame))
+        except InputError as exc:
+            if dataset.missing_views != "skip":
+                raise
+            logger.warning("frame %d: view %s skipped: %s", frame, cam.name, exc)
+            masks.append(None)
+    return masks
+
+
+def views_used(dataset: Dataset, masks: Sequence) -> list[str]:
+    """Names of the views whose silhouette a frame has (``masks`` from :func:`frame_masks`)."""
+    return [cam.name for cam, mask in zip(dataset.cameras, masks, strict=True) if mask is not None]
 
 
 def run_hull(spec: dict, frame: int, params: dict, out: PathLike) -> None:
@@ -523,8 +547,10 @@ def evaluate_frame(
     Returns
     -------
     dict
-        ``frame``, ``status``, ``iterations``, ``track_seconds``, ``overlap_pct`` (mean
-        over the fitted views with a silhouette), ``holdout_overlap`` (mean over the
+        ``frame``, ``status``, ``iterations``, ``track_seconds``, ``views`` (how many
+        views had a silhouette) and ``missing_views`` (the names of the others, space
+        separated; empty when none), ``overlap_pct`` (mean over the fitted views with a
+        silhouette), ``holdout_overlap`` (mean over the
         held-out ones, when any) and ``overlap_<camera>``, and when ground truth
         exists ``joint_mm``, ``surface_mm``, ``surface_p95_mm``; bone lengths
         ``bone_<part>_cm``.
@@ -541,7 +567,11 @@ def evaluate_frame(
         "track_seconds": float(fit["seconds"]),
     }
     errors, held = [], []
-    for cam, mask in zip(dataset.cameras, frame_masks(dataset, frame), strict=True):
+    masks = frame_masks(dataset, frame)
+    used = views_used(dataset, masks)
+    row["views"] = len(used)
+    row["missing_views"] = " ".join(c.name for c in dataset.cameras if c.name not in used)
+    for cam, mask in zip(dataset.cameras, masks, strict=True):
         if mask is None:
             continue
         rendered = render_silhouette(cam, fit["vertices"], faces)
@@ -657,7 +687,8 @@ def run_summary(
     """Stage ``evaluate``: the per-frame table and the sequence summary.
 
     ``summary.json`` holds, for every numeric metric, its ``mean``, ``median`` and
-    ``max`` over frames (NaNs ignored), the count of each fit status, and the seconds
+    ``max`` over frames (NaNs ignored), the count of each fit status, how many frames
+    were fitted with some view missing (``frames_with_missing_views``), and the seconds
     per stage from the benchmark files.
     """
     import pandas as pd
@@ -682,6 +713,9 @@ def run_summary(
         }
     for status, count in table["status"].value_counts().items():
         summary["status"][str(status)] = int(count)
+    if "missing_views" in table:
+        skipped = table["missing_views"].fillna("").astype(str) != ""
+        summary["frames_with_missing_views"] = int(skipped.sum())
     summary["seconds"] = stage_seconds(benchmark_files)
     write_json(summary_json, summary)
     return summary

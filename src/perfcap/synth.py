@@ -477,7 +477,11 @@ def write_synthetic_dataset(out: str | Path, params: dict, name: str = "syntheti
         },
         "cameras_true": [rotate_camera(c, world).to_dict() for c in cameras],
     }
-    write_dataset_json(out, name, (0, n_frames - 1), float(params["fps"]), up, synthetic=made)
+    # Dropped views are missing on purpose: every stage skips them.
+    policy = "skip" if params["noise"]["dropped_views"] else "error"
+    write_dataset_json(
+        out, name, (0, n_frames - 1), float(params["fps"]), up, missing_views=policy, synthetic=made
+    )
     total = time.perf_counter() - start
     timings = {"pose": t_pose, "render": t_render, "write": t_write, "total": total}
     logger.info(

@@ -160,14 +160,8 @@ def dataset_spec(wildcards):
         "holdout": stage_params(config, ds, "evaluate", CONFIG_SCHEMA)["holdout_views"],
         "up": entry.get("up"),
         "fps": entry.get("fps"),
+        "missing_views": entry.get("missing_views"),
     }
-
-
-def allows_missing_views(wildcards):
-    """Whether absent silhouettes are expected (a synthetic dataset with dropped views)."""
-    if is_synthetic(wildcards.ds):
-        return bool(synth_params(wildcards)["noise"]["dropped_views"])
-    return False
 
 
 def synth_params(wildcards):

@@ -14,7 +14,6 @@ rule check_dataset:
     priority: 10
     params:
         dataset=dataset_spec,
-        allow_missing=allows_missing_views,
         frames=[],
     log:
         "results/{ds}/logs/check/dataset.log",
@@ -32,7 +31,6 @@ rule check_frame:
     priority: 10
     params:
         dataset=dataset_spec,
-        allow_missing=allows_missing_views,
         frames=checked_frame,
     log:
         "results/{ds}/logs/check/{frame}.log",

@@ -204,6 +204,7 @@ properties:
         frames: {$ref: "#/$defs/frame_range"}
         up: {type: string, enum: ["+x", "-x", "+y", "-y", "+z", "-z"]}
         fps: {type: number, exclusiveMinimum: 0}
+        missing_views: {type: string, enum: [error, skip]}
         synth: {$ref: "#/$defs/synth"}
         overrides:
           type: object

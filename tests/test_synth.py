@@ -135,14 +135,15 @@ def test_cli_synth_then_check(tmp_path: Path, capsys):
     args = ["synth", "--out", str(out), "--frames", "2", "--cameras", "4", "--motion", "squat"]
     args += ["--width", "320", "--height", "240", "--set", "noise.dropped_views=[1]"]
     assert main(args) == 0
-    assert main(["check", str(out)]) == 2
+    # Dropped views are missing on purpose: the dataset says to skip them...
+    assert main(["check", str(out)]) == 0
+    out_text = capsys.readouterr().out
+    assert "missing   2 silhouette(s) missing or unreadable, skipped as missing views" in out_text
+    assert "(cam01)" in out_text
+    # ... and the policy of the command line wins.
+    assert main(["check", str(out), "--missing-views", "error"]) == 2
     err = capsys.readouterr().err
     assert "camera cam01, frame 0:" in err and "silhouette file not found" in err
-    assert main(["check", str(out), "--allow-missing"]) == 0
-    assert (
-        "missing   2 silhouette(s) missing or unreadable, skipped as missing views (cam01)"
-        in capsys.readouterr().out
-    )
     assert main(["synth", "--out", str(out), "--set", "noise.blobs=-1"]) == 2
     assert capsys.readouterr().err.strip() == (
         "perfcap: error: synth.noise.blobs: -1 is less than the minimum of 0"

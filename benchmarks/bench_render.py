@@ -1,9 +1,11 @@
 """Speed of silhouette rendering: milliseconds per render for body-sized meshes.
 
-A capsule scaled to a standing body (1.75 m tall, 0.45 m wide, 0.25 m deep) at 3.5 m is
+Two tables. Silhouettes (``perfcap.render.render_silhouette``): a capsule scaled to a standing body (1.75 m tall, 0.45 m wide, 0.25 m deep) at 3.5 m is
 rendered by a camera whose field of view is the same at every image size, so the body
 fills about 80% of the image height. Prints the median over ``--repeats`` renders, with
-and without lens distortion.
+and without lens distortion. Pictures (``perfcap.plots.render_mesh``, the shaded mesh
+of the report's mesh figures): the built-in body at the report's picture sizes, median
+over ``--repeats`` renders (the first, which builds caches, apart).
 
 Usage: ``python benchmarks/bench_render.py [--repeats 30]``
 """
@@ -68,6 +70,28 @@ def main() -> None:
                 f"{len(faces):>9}  {width:>4}x{height:<4}  {fg:>5.1f}  "
                 f"{ms_plain:>12.2f}  {ms_dist:>9.2f}"
             )
+    picture_table(min(args.repeats, 10))
+
+
+def picture_table(repeats: int) -> None:
+    """Milliseconds per shaded picture of the built-in body (plots.render_mesh)."""
+    from perfcap import plots
+    from perfcap.body import load_body
+
+    body = load_body("average", "track")
+    view = plots.front_and_side_views(plots.view_basis("+z", body.joints))[0][1]
+    limits = (-1.0, 1.0, -0.1, 1.9)
+    print(f"\n{'vertices':>9}  {'picture':>9}  {'ms (first)':>10}  {'ms (median)':>11}")
+    for size in ((300, 300), (800, 800)):
+        times = []
+        for _ in range(repeats + 1):
+            start = time.perf_counter()
+            plots.render_mesh(body.vertices, body.faces, view, limits, size)
+            times.append(time.perf_counter() - start)
+        print(
+            f"{len(body.vertices):>9}  {size[0]:>4}x{size[1]:<4}  {1e3 * times[0]:>10.1f}  "
+            f"{1e3 * float(np.median(times[1:])):>11.1f}"
+        )
 
 
 if __name__ == "__main__":

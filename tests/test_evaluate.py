@@ -64,7 +64,9 @@ def test_summary_and_stage_seconds(tmp_path: Path):
     assert seconds["track"]["jobs"] == 3 and seconds["track"]["mean_s"] == pytest.approx(7 / 3)
     assert seconds["model"]["total_s"] == 0.5
     summary = run_summary(frames, files, tmp_path / "m.csv", tmp_path / "s.json")
-    assert summary["metrics"]["joint_mm"] == {"mean": 14.0, "median": 12.0, "max": 30.0}
+    # The reference frame (zero error by construction) is apart, not in the means.
+    assert summary["metrics"]["joint_mm"] == {"mean": 21.0, "median": 21.0, "max": 30.0}
+    assert summary["reference"] == {"frame": 0, "joint_mm": 0.0}
     assert summary["status"] == {"reference": 1, "ok": 1, "diverged": 1}
     assert (tmp_path / "m.csv").read_text().splitlines()[0] == "frame,status,joint_mm"
 

@@ -199,7 +199,7 @@ def test_bvh_round_trip_within_1mm(tmp_path: Path, body_rest: np.ndarray, up: st
     back = reimported_joints(path, up)
     err = np.linalg.norm(back - joints, axis=-1)
     assert err.max() < 1 * MM
-    assert err.max() < 1e-4  # in fact only the file's 1e-6 rounding
+    assert err.max() < 5e-6  # measured 2e-6: the file's 1e-6 rounding along the chain
 
     _, mocap = read_bvh_positions(path)
     assert mocap.nframes == 40

@@ -352,6 +352,7 @@ def test_crane_hull_reprojects_into_the_silhouettes(crane_dir, frame: int) -> No
         inside.append(common / np.count_nonzero(rendered))
         covered.append(common / np.count_nonzero(mask))
     # Camera4's silhouette holds a ~1800-pixel false blob at the image border (4% of
-    # it) that no hull can explain: its coverage sits just above the bound.
-    assert min(inside) >= 0.97 and np.mean(inside) >= 0.985, inside
+    # it) that no hull can explain: its coverage sits just above the bound. The README
+    # reports >= 99.3 % of the hull inside every silhouette (bound: 2x its 0.7 %).
+    assert min(inside) >= 0.985 and np.mean(inside) >= 0.99, inside
     assert min(covered) >= 0.95 and np.mean(covered) >= 0.98, covered

@@ -282,14 +282,11 @@ def test_mesh_rejects_bad_input(tmp_path, body):
     assert not (tmp_path / "x.png").exists()
 
 
-def test_render_mesh_is_fast_and_covers_the_body(body):
-    import time
-
+def test_render_mesh_covers_the_body(body):
+    # Its speed: benchmarks/bench_render.py.
     view = plots.front_and_side_views(plots.view_basis("+z", body.joints))[0][1]
     limits = (-1.0, 1.0, -0.1, 1.9)
-    start = time.perf_counter()
     image = plots.render_mesh(body.vertices, body.faces, view, limits, (300, 300))
-    assert time.perf_counter() - start < 2.0
     assert image.shape == (300, 300, 4)
     coverage = np.count_nonzero(image[..., 3] > 127) / image[..., 3].size
     assert 0.03 < coverage < 0.5

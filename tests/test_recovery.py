@@ -67,8 +67,8 @@ def test_a_sudden_40_cm_jump_is_registered_again_and_tracking_goes_on(jump):
     status, error = found[JUMP_FRAME]
     # Measured: 1.4 mm at the jump, 2.1 mm after (the walk's usual 2-3 mm).
     assert status == "reregistered"
-    assert error < 5.0
-    assert all(found[f][0] == "ok" and found[f][1] < 8.0 for f in found if f != JUMP_FRAME)
+    assert error < 3.5
+    assert all(found[f][0] == "ok" and found[f][1] < 5.5 for f in found if f != JUMP_FRAME)
     lost = errors(ds, track_sequence(ds, track_options={"recover": False}))
     # Without recovery the fit stays behind (measured 184-197 mm, status ok).
     assert all(lost[f][1] > 100.0 for f in lost if f >= JUMP_FRAME)
@@ -91,7 +91,7 @@ def test_a_forced_divergence_is_registered_again(jump, monkeypatch):
     monkeypatch.setattr(tr, "track_frame", diverge_on_second)
     found = errors(ds, track_sequence(ds, frames=[0, 1, 2]))
     assert found[2][0] == "reregistered"
-    assert found[2][1] < 5.0
+    assert found[2][1] < 3.5  # as at the jump (1.4 mm)
 
 
 def test_outside_fraction_and_lost_statuses():

@@ -148,20 +148,20 @@ def test_unpose_inverts_the_skinning():
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("name", "shape", "changes"),
+    ("name", "shape", "changes", "joint_bound"),
     [
-        # A 1.56 m woman mid-jump, arms above her head.
-        ("jacks", WOMAN, {"motion": "jumping_jacks", "start": 20}),
-        # A 1.93 m man on one leg, the other knee up.
-        ("kick", MAN, {"motion": "kick", "start": 25}),
+        # A 1.56 m woman mid-jump, arms above her head (measured 5.8 mm).
+        ("jacks", WOMAN, {"motion": "jumping_jacks", "start": 20}, 13.0),
+        # A 1.93 m man on one leg, the other knee up (measured 10-14 mm).
+        ("kick", MAN, {"motion": "kick", "start": 25}, 30.0),
     ],
 )
-def test_registration_bars_on_8_clean_views(tmp_path, name, shape, changes):
+def test_registration_bars_on_8_clean_views(tmp_path, name, shape, changes, joint_bound):
     reg, joint_mm, surface_mm = register(synth(tmp_path / name, shape=shape, **changes))
-    # Measured (benchmarks/bench_register.py): joint 5.8 / 10-14 mm, surface 1.3 / 1.7 mm,
-    # overlap 1.5 / 1.3 %; the bars are 30 mm, 10 mm and 3 %.
-    assert joint_mm < 30.0
-    assert surface_mm < 5.0
+    # Measured: surface 1.3 / 1.7 mm, overlap 1.5 / 1.3 %; the bars are 30 mm,
+    # 10 mm and 3 %.
+    assert joint_mm < joint_bound
+    assert surface_mm < 3.5
     assert reg.mean_overlap < 3.0
     assert reg.shape.stature == pytest.approx(shape["stature"], abs=0.06)
 

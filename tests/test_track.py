@@ -114,11 +114,13 @@ def test_tracked_sequence_meets_the_accuracy_bars(tmp_path, build, distortion):
         masks = [ds.silhouette(c.name, out.frame) for c in ds.cameras]
         overlap.append(np.nanmean(overlap_errors(ds.cameras, fit.vertices, reference.faces, masks)))
     assert len(errors) == 5
-    assert np.mean(errors) < 0.030
-    assert np.mean(surface) < 0.010
+    # Measured (both cases): joints 1.3 mm, surface 0.9 mm, overlap 1.2 %, bone-length
+    # SD 0.0015-0.0017 cm (the rigid-skeleton term); bounds about 2.5x.
+    assert np.mean(errors) < 0.0032
+    assert np.mean(surface) < 0.0023
     assert np.mean(overlap) < 3.0
     bone_sd = [np.std(v) for v in bone_lengths_by_part(np.array(joints)).values()]
-    assert max(bone_sd) < 0.01
+    assert max(bone_sd) < 4e-5
 
 
 # --- the normal equations against an independent least-squares solve ---------------------

@@ -63,15 +63,18 @@ def test_tiny_synthetic_run(tmp_path: Path):
         assert "track frame" in (tmp_path / f"results/tiny/logs/track/{f:06d}.log").read_text()
     summary = json.loads((tmp_path / "results/tiny/eval/summary.json").read_text())
     assert summary["frames"] == FRAMES and summary["status"]["reference"] == 1
-    # The tracking issue's accuracy bars (the reference frame is exact by definition).
-    assert summary["metrics"]["joint_mm"]["mean"] < 30.0
-    assert summary["metrics"]["surface_mm"]["mean"] < 10.0
-    assert summary["metrics"]["overlap_pct"]["mean"] < 3.0
+    # Measured over the 4 tracked frames: joints 1.2 mm, surface 0.9 mm, overlap 1.1 %
+    # (bounds about 2.5x); the reference frame is reported apart.
+    assert summary["metrics"]["joint_mm"]["mean"] < 3.0
+    assert summary["metrics"]["surface_mm"]["mean"] < 2.2
+    assert summary["metrics"]["overlap_pct"]["mean"] < 2.8
+    assert summary["reference"]["frame"] == 0 and summary["reference"]["joint_mm"] == 0.0
     assert set(summary["seconds"]) >= {"synth", "model", "hull", "partition", "track"}
     metrics = pd.read_csv(tmp_path / "results/tiny/eval/metrics.csv")
     assert len(metrics) == FRAMES and list(metrics.columns[:2]) == ["frame", "status"]
     bones = metrics[[c for c in metrics.columns if c.startswith("bone_")]]
-    assert len(bones.columns) == 10 and bones.std(ddof=0).max() < 1.0  # cm
+    # Measured 0.0013 cm (the rigid-skeleton term keeps bone lengths, by design).
+    assert len(bones.columns) == 10 and bones.std(ddof=0).max() < 0.004  # cm
     for name in ("error_curves.png", "bone_lengths.png", "animation.gif", "overlay_000001.png"):
         assert (tmp_path / "results/tiny/plots" / name).stat().st_size > 1000, name
     export = tmp_path / "results/tiny/export"
@@ -357,8 +360,8 @@ def test_a_dataset_without_model_is_registered_and_a_held_out_view_scored(tmp_pa
     metrics = summary["metrics"]
     # Measured: joint 5-7 mm, surface 1.3-1.5 mm, fitted overlap 1.4-1.6 %, cam03 about
     # the same (the registration and tracking never saw it).
-    assert metrics["joint_mm"]["mean"] < 20.0
-    assert metrics["surface_mm"]["mean"] < 5.0
+    assert metrics["joint_mm"]["mean"] < 15.0
+    assert metrics["surface_mm"]["mean"] < 3.5
     assert metrics["overlap_pct"]["mean"] < 3.0
     assert metrics["holdout_overlap"]["mean"] < 4.0
     table = pd.read_csv(res / "eval" / "metrics.csv")

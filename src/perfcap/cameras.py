@@ -1,6 +1,6 @@
 """Calibrated pinhole cameras with OpenCV radial-tangential distortion.
 
-Convention (DESIGN.md section 3): ``x_cam = R @ X + t``; normalised coordinates
+Convention (docs/conventions.md, "Conventions"): ``x_cam = R @ X + t``; normalised coordinates
 ``(x/z, y/z)`` are distorted with ``[k1, k2, p1, p2, k3]`` and mapped by ``K``.
 Pixel ``(u, v)`` has its centre at integer coordinates, ``u`` right, ``v`` down.
 """

@@ -3,7 +3,7 @@
 A reader exposes ``name``, ``cameras``, ``frames``, ``fps``, ``up``,
 ``silhouette(camera, frame)`` (a bool mask), ``silhouette_path(camera, frame)``,
 the reference model (:meth:`model`) and ground truth when present. The native
-layout is DESIGN.md section 4; :class:`VlasicDataset` reads Vlasic et al. (2008)
+layout is docs/conventions.md, "Dataset layout"; :class:`VlasicDataset` reads Vlasic et al. (2008)
 folders in place.
 """
 
@@ -287,7 +287,7 @@ class Dataset:
         return (self.root / "model" / "mesh.ply").is_file()
 
     def model(self) -> ReferenceModel:
-        """Read the reference model (DESIGN.md section 4)."""
+        """Read the reference model (docs/conventions.md, "Dataset layout")."""
         return read_model(self.root / "model")
 
     def groundtruth_joints(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -311,7 +311,7 @@ class Dataset:
 
 
 class NativeDataset(Dataset):
-    """The native layout of DESIGN.md section 4.
+    """The native layout of docs/conventions.md, "Dataset layout".
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Accuracy metrics of a tracked sequence (DESIGN.md section 7)."""
+"""Accuracy metrics of a tracked sequence (docs/conventions.md, "Metrics")."""
 
 from __future__ import annotations
 
@@ -149,7 +149,7 @@ def partition_quality(
 def overlap_errors(
     cameras: Sequence, vertices: np.ndarray, faces: np.ndarray, observed: Sequence
 ) -> np.ndarray:
-    """Silhouette overlap error of a fitted mesh in every view (DESIGN.md section 7).
+    """Silhouette overlap error of a fitted mesh in every view (docs/conventions.md, "Metrics").
 
     The mesh is rendered into each view with :func:`perfcap.render.render_silhouette`
     and compared with the observed silhouette by :func:`perfcap.render.overlap_error`:

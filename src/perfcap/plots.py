@@ -98,9 +98,9 @@ MESH_COLOUR = np.array([0.80, 0.82, 0.86])
 """Base albedo of the mesh: a light cool grey that lets the skeleton colours stand out."""
 
 OVERLAP_REFERENCE_PCT = 6.0
-"""The paper's silhouette overlap error bound (DESIGN.md section 8)."""
+"""The paper's silhouette overlap error bound (docs/conventions.md, "Reference figures")."""
 CORRECT_POSE_MM = 80.0
-"""Mean joint error below which a pose counts as correct (DESIGN.md section 8)."""
+"""Mean joint error below which a pose counts as correct (docs/conventions.md, "Reference figures")."""
 
 STYLE: dict[str, object] = {
     "font.family": "DejaVu Sans",
@@ -727,7 +727,7 @@ def _draw_overlay(ax, observed: np.ndarray, rendered: np.ndarray, ticks: bool) -
     u0, u1 = max(0, math.floor(lo_u)), min(w, math.ceil(hi_u))
     v0, v1 = max(0, math.floor(lo_v)), min(h, math.ceil(hi_v))
     image = overlay_image(observed[v0:v1, u0:u1], rendered[v0:v1, u0:u1])
-    # Pixel centres sit at integer (u, v) (DESIGN.md section 3), so pixel u spans u +- 0.5.
+    # Pixel centres sit at integer (u, v) (docs/conventions.md, "Conventions"), so pixel u spans u +- 0.5.
     extent = (u0 - 0.5, u1 - 0.5, v1 - 0.5, v0 - 0.5)
     # Enlarged crops stay crisp (nearest); shrunk ones are filtered so thin slivers of
     # disagreement do not vanish or alias.
@@ -933,7 +933,7 @@ def _check_joints(joints: np.ndarray | None, leading: tuple[int, ...] = ()) -> n
 
 
 def up_vector(up: str) -> np.ndarray:
-    """Unit vector of an up axis written ``+x``, ``-y``, ... (DESIGN.md section 3).
+    """Unit vector of an up axis written ``+x``, ``-y``, ... (docs/conventions.md, "Conventions").
 
     Parameters
     ----------

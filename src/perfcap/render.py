@@ -4,7 +4,7 @@ Rendering
 ---------
 :func:`render_silhouette` projects a triangle mesh into a :class:`~perfcap.cameras.Camera`
 and returns a boolean mask: a pixel is foreground when its *centre* (integer ``(u, v)``,
-OpenCV convention, DESIGN.md section 3) lies inside or on the edge of at least one
+OpenCV convention, docs/conventions.md, "Conventions") lies inside or on the edge of at least one
 projected triangle (closed triangles, so no cracks open along shared edges).
 
 The rasteriser is exact under that rule (up to floating-point rounding of the edge
@@ -416,7 +416,7 @@ def render_silhouettes(
 def overlap_error(rendered: np.ndarray, observed: np.ndarray) -> float:
     """Silhouette overlap error ``|rendered XOR observed| / |observed|`` in percent.
 
-    DESIGN.md section 7. An empty observed silhouette gives ``nan`` (the error is
+    docs/conventions.md, "Metrics". An empty observed silhouette gives ``nan`` (the error is
     undefined there), so that per-frame means over views can use ``np.nanmean`` and a view
     in which the subject is absent does not stop an evaluation.
 

@@ -157,7 +157,7 @@ def run_register(
         The ``register`` section.
     out_dir : path-like
         The model folder to write: ``mesh.ply``, ``skeleton.json``, ``skinning.npz``
-        (the model layout of DESIGN.md section 4), ``register.json`` (fitted shape and
+        (the model layout of docs/conventions.md, "Dataset layout"), ``register.json`` (fitted shape and
         pose, overlap per view, candidates, seconds) and ``subject.npz`` (the subject
         in the shape space's rest pose: ``rest_vertices``, ``rest_joints``, and the
         frame's pose ``local_rotations``, ``root_translation``).
@@ -528,7 +528,7 @@ def evaluate_frame(
     truth_mesh: tuple[np.ndarray, np.ndarray] | None = None,
     holdout: Sequence[str] = (),
 ) -> dict[str, float | int | str]:
-    """Metrics of one fitted frame (DESIGN.md section 7).
+    """Metrics of one fitted frame (docs/conventions.md, "Metrics").
 
     Parameters
     ----------
@@ -687,7 +687,8 @@ def run_summary(
     """Stage ``evaluate``: the per-frame table and the sequence summary.
 
     ``summary.json`` holds, for every numeric metric, its ``mean``, ``median`` and
-    ``max`` over frames (NaNs ignored), the count of each fit status, how many frames
+    ``max`` over the tracked frames (NaNs ignored; the reference frame's metrics apart,
+    under ``reference``), the count of each fit status, how many frames
     were fitted with some view missing (``frames_with_missing_views``), and the seconds
     per stage from the benchmark files.
     """
@@ -700,16 +701,29 @@ def run_summary(
     with atomic_output(metrics_csv) as tmp:
         table.to_csv(tmp, index=False, float_format="%.4f")
     summary: dict = {"frames": len(table), "metrics": {}, "status": {}}
-    for column in table.columns:
-        if column in ("frame", "status") or not pd.api.types.is_numeric_dtype(table[column]):
-            continue
-        values = table[column].to_numpy(dtype=float)
+    # The reference frame's fit is the model itself (its error against the data that
+    # made the model is zero by construction): reported apart, not in the means.
+    reference = table["status"] == "reference"
+    tracked = table[~reference]
+    numeric = [
+        c
+        for c in table.columns
+        if c not in ("frame", "status") and pd.api.types.is_numeric_dtype(table[c])
+    ]
+    for column in numeric:
+        values = tracked[column].to_numpy(dtype=float)
         if np.all(np.isnan(values)):
             continue
         summary["metrics"][column] = {
             "mean": float(np.nanmean(values)),
             "median": float(np.nanmedian(values)),
             "max": float(np.nanmax(values)),
+        }
+    if reference.any():
+        row = table[reference].iloc[0]
+        summary["reference"] = {
+            "frame": int(row["frame"]),
+            **{c: float(row[c]) for c in numeric if np.isfinite(float(row[c]))},
         }
     for status, count in table["status"].value_counts().items():
         summary["status"][str(status)] = int(count)

@@ -1,6 +1,7 @@
 """Speed of silhouette rendering: milliseconds per render for body-sized meshes.
 
-Two tables. Silhouettes (``perfcap.render.render_silhouette``): a capsule scaled to a standing body (1.75 m tall, 0.45 m wide, 0.25 m deep) at 3.5 m is
+Two tables. Silhouettes (``perfcap.render.render_silhouette``): a capsule scaled to a
+standing body (1.75 m tall, 0.45 m wide, 0.25 m deep) at 3.5 m is
 rendered by a camera whose field of view is the same at every image size, so the body
 fills about 80% of the image height. Prints the median over ``--repeats`` renders, with
 and without lens distortion. Pictures (``perfcap.plots.render_mesh``, the shaded mesh

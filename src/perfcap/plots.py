@@ -100,7 +100,8 @@ MESH_COLOUR = np.array([0.80, 0.82, 0.86])
 OVERLAP_REFERENCE_PCT = 6.0
 """The paper's silhouette overlap error bound (docs/conventions.md, "Reference figures")."""
 CORRECT_POSE_MM = 80.0
-"""Mean joint error below which a pose counts as correct (docs/conventions.md, "Reference figures")."""
+"""Mean joint error below which a pose counts as correct (docs/conventions.md,
+"Reference figures")."""
 
 STYLE: dict[str, object] = {
     "font.family": "DejaVu Sans",
@@ -727,7 +728,8 @@ def _draw_overlay(ax, observed: np.ndarray, rendered: np.ndarray, ticks: bool) -
     u0, u1 = max(0, math.floor(lo_u)), min(w, math.ceil(hi_u))
     v0, v1 = max(0, math.floor(lo_v)), min(h, math.ceil(hi_v))
     image = overlay_image(observed[v0:v1, u0:u1], rendered[v0:v1, u0:u1])
-    # Pixel centres sit at integer (u, v) (docs/conventions.md, "Conventions"), so pixel u spans u +- 0.5.
+    # Pixel centres sit at integer (u, v) (docs/conventions.md, "Conventions"), so
+    # pixel u spans u +- 0.5.
     extent = (u0 - 0.5, u1 - 0.5, v1 - 0.5, v0 - 0.5)
     # Enlarged crops stay crisp (nearest); shrunk ones are filtered so thin slivers of
     # disagreement do not vanish or alias.

@@ -157,10 +157,10 @@ def run_register(
         The ``register`` section.
     out_dir : path-like
         The model folder to write: ``mesh.ply``, ``skeleton.json``, ``skinning.npz``
-        (the model layout of docs/conventions.md, "Dataset layout"), ``register.json`` (fitted shape and
-        pose, overlap per view, candidates, seconds) and ``subject.npz`` (the subject
-        in the shape space's rest pose: ``rest_vertices``, ``rest_joints``, and the
-        frame's pose ``local_rotations``, ``root_translation``).
+        (the model layout of docs/conventions.md, "Dataset layout"), ``register.json``
+        (fitted shape and pose, overlap per view, candidates, seconds) and
+        ``subject.npz`` (the subject in the shape space's rest pose: ``rest_vertices``,
+        ``rest_joints``, and the frame's pose ``local_rotations``, ``root_translation``).
     figure : path-like, optional
         Overlay of the registered model on every view (PNG).
     first_frame : int, optional

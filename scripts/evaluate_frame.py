@@ -12,6 +12,7 @@ def main() -> None:
         snakemake.input.model,
         snakemake.output[0],
         targets=snakemake.input.get("targets"),
+        timing=snakemake.input.get("timing"),
     )
 
 

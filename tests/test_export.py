@@ -533,7 +533,6 @@ def write_fits(folder: Path, rest: np.ndarray, frames: list[int]) -> list[Path]:
             patch_t=np.zeros((4, 3)),
             energy={},
             iterations=3,
-            seconds=0.1,
             status="reference" if k == 0 else "ok",
             method="huang2013",
             frame=frame,

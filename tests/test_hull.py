@@ -326,7 +326,9 @@ def test_write_read_round_trip(rest: Scene, tmp_path) -> None:
     assert back.views_used == hull.views_used and back.views_missing == ("cam05",)
     assert back.empty is False and back.voxel_size == 0.02
     np.testing.assert_array_equal(back.box, hull.box)
-    assert back.stats == json.loads(json.dumps(hull.stats))
+    # Everything but the wall-clock times, which the file leaves out (reproducible bytes).
+    timeless = {k: v for k, v in hull.stats.items() if not k.startswith("seconds")}
+    assert back.stats == json.loads(json.dumps(timeless)) and "seconds_total" in hull.stats
     assert any(line.startswith("perfcap_hull ") for line in read_mesh_comments(path))
     # Any other reader sees a plain mesh with normals.
     mesh = trimesh.load(path, process=False)

@@ -42,13 +42,15 @@ def save_fit(
     patch_t: np.ndarray,
     energy: dict[str, np.ndarray],
     iterations: int,
-    seconds: float,
     status: str,
     method: str,
     frame: int,
     extra: dict[str, np.ndarray] | None = None,
 ) -> None:
     """Write one frame's fit (the PLY first, so a complete NPZ implies a complete PLY).
+
+    No wall-clock time is stored (it goes to the logs and Snakemake's benchmark files):
+    the same inputs give the same files, bit for bit.
 
     ``extra`` holds method-specific state, e.g. ``local_rotations (15, 3, 3)`` and
     ``root_translation (3,)`` of ``articulated_icp``, carried to the next frame.
@@ -61,7 +63,6 @@ def save_fit(
         "patch_R": np.asarray(patch_R, np.float32),
         "patch_t": np.asarray(patch_t, np.float32),
         "iterations": np.int64(iterations),
-        "seconds": np.float64(seconds),
         "status": np.str_(status),
         "method": np.str_(method),
         "frame": np.int64(frame),

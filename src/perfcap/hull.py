@@ -1332,7 +1332,9 @@ def hull_metadata(result: HullResult) -> dict:
         "views_missing": list(result.views_missing),
         "empty": bool(result.empty),
         "box": np.asarray(result.box, dtype=np.float64).tolist(),
-        "stats": result.stats,
+        # Wall-clock times go to the log, not the file: the same inputs give the same
+        # file, bit for bit.
+        "stats": {k: v for k, v in result.stats.items() if not k.startswith("seconds")},
     }
 
 

@@ -115,11 +115,12 @@ def run_hull(spec: dict, frame: int, params: dict, out: PathLike) -> None:
     write_hull(out, result)
     missing = [c.name for c, m in zip(dataset.cameras, masks, strict=True) if m is None]
     logger.info(
-        "hull frame %d: %d vertices%s%s",
+        "hull frame %d: %d vertices%s%s in %.2f s",
         frame,
         len(result.vertices),
         " (empty)" if result.empty else "",
         f", missing views {', '.join(missing)}" if missing else "",
+        result.stats.get("seconds_total", float("nan")),
     )
 
 
@@ -448,7 +449,6 @@ def run_track(
             patch_t=np.zeros((Np, 3)),
             energy={},
             iterations=0,
-            seconds=0.0,
             status="reference",
             method=opts.method,
             frame=frame,
@@ -504,7 +504,6 @@ def run_track(
         patch_t=result.state.t,
         energy=result.energy,
         iterations=result.iterations,
-        seconds=result.seconds,
         status=result.status,
         method=opts.method,
         frame=frame,
@@ -527,6 +526,7 @@ def evaluate_frame(
     faces: np.ndarray,
     truth_mesh: tuple[np.ndarray, np.ndarray] | None = None,
     holdout: Sequence[str] = (),
+    track_seconds: float = float("nan"),
 ) -> dict[str, float | int | str]:
     """Metrics of one fitted frame (docs/conventions.md, "Metrics").
 
@@ -543,6 +543,9 @@ def evaluate_frame(
     holdout : sequence of str
         Views left out of the fit (``evaluate.holdout_views``): their overlap is
         ``holdout_overlap``, not part of ``overlap_pct``.
+    track_seconds : float, optional
+        Wall-clock seconds of the frame's track job (not stored in the fit, whose file
+        is reproducible bit for bit); nan when unknown.
 
     Returns
     -------
@@ -564,7 +567,7 @@ def evaluate_frame(
         "frame": int(frame),
         "status": fit["status"],
         "iterations": int(fit["iterations"]),
-        "track_seconds": float(fit["seconds"]),
+        "track_seconds": float(track_seconds),
     }
     errors, held = [], []
     masks = frame_masks(dataset, frame)
@@ -607,8 +610,12 @@ def run_evaluate_frame(
     model: PathLike,
     out: PathLike,
     targets: PathLike | None = None,
+    timing: PathLike | None = None,
 ):
     """Stage ``evaluate_frame``: one frame's metrics as a JSON object.
+
+    ``timing`` is the frame's track job's Snakemake benchmark file: its wall-clock
+    seconds become ``track_seconds``.
 
     With ``targets`` and ground-truth meshes with per-vertex parts, the partition's
     quality is added (``part_accuracy``, ``phantom_fraction``, ``phantom_recall``,
@@ -627,7 +634,10 @@ def run_evaluate_frame(
     truth = read_mesh(mesh_path)[:2] if mesh_path is not None else None
     fitted = load_fit(fit, tm.n_vertices)
     held = tuple(spec.get("holdout") or ())
-    row = evaluate_frame(dataset, frame, fitted, tm.faces, truth, holdout=held)
+    seconds = benchmark_seconds(timing) if timing is not None else float("nan")
+    row = evaluate_frame(
+        dataset, frame, fitted, tm.faces, truth, holdout=held, track_seconds=seconds
+    )
     parts_path = dataset.root / "groundtruth" / "mesh_parts.npy"
     if targets is not None and truth is not None and parts_path.is_file():
         t = load_targets(targets)
@@ -642,6 +652,16 @@ def run_evaluate_frame(
         )
     write_json(out, row)
     logger.info("evaluate frame %d: overlap %.2f%%", frame, row["overlap_pct"])
+
+
+def benchmark_seconds(path: PathLike) -> float:
+    """Wall-clock seconds of one job from its Snakemake ``benchmark:`` TSV file."""
+    import pandas as pd
+
+    try:
+        return float(pd.read_csv(path, sep="\t")["s"].iloc[0])
+    except (OSError, KeyError, IndexError, ValueError, pd.errors.ParserError) as exc:
+        raise InputError(f"{path}: unreadable benchmark file ({exc})") from None
 
 
 def stage_seconds(benchmark_files: list[PathLike]) -> dict[str, dict[str, float]]:

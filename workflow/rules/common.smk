@@ -314,6 +314,8 @@ def evaluate_frame_inputs(wildcards):
     """A frame's fit and the model (and the synthetic dataset, if any)."""
     ds = wildcards.ds
     inputs = {"fit": fit_path(ds, wildcards.frame), "model": f"results/{ds}/model.npz"}
+    # The track job's wall-clock time (fits store none, so they are reproducible).
+    inputs["timing"] = f"results/{ds}/benchmarks/track/{wildcards.frame}.tsv"
     inputs["dataset"] = frame_input(wildcards)
     inputs.update(frame_checks(wildcards))
     first = frame_before(ds, wildcards.frame) is None

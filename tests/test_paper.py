@@ -201,6 +201,17 @@ def test_table2_has_every_method_and_condition(quick_run: tuple[Path, float, str
     assert set(df.loc[df["condition"] == "noisy, 4 views", "views"]) == {4}
 
 
+def test_huang2013_is_ahead_of_both_baselines(quick_run: tuple[Path, float, str]) -> None:
+    """The README's ordering holds in the miniature too (measured there: 2.6 / 3.9 /
+    6.7 mm against at least 3.7 / 8.2 / 16.7 mm for the baselines)."""
+    df = read_table(quick_run[0], "table2_shape")
+    means = df[df["motion"] == "mean"].set_index(["condition", "method"])["joint_mm"]
+    for condition in ("clean, 8 views", "noisy, 8 views", "noisy, 4 views"):
+        ours = means[(condition, "huang2013")]
+        baselines = [means[(condition, m)] for m in ("cagniart2010", "articulated_icp")]
+        assert ours < min(baselines), (condition, ours, baselines)
+
+
 def test_outliers_defined_for_the_partition(quick_run: tuple[Path, float, str]) -> None:
     df = read_table(quick_run[0], "fig7_outliers")
     partitioned = df[df["variant"].str.startswith("huang2013")]

@@ -459,6 +459,8 @@ def test_the_true_model_passes(kicking: Path):
 def test_an_open_mesh_is_named(kicking: Path, tmp_path: Path):
     root = with_model(kicking, tmp_path, lambda v, f, j: (v, f[10:], j))
     (error,) = model_errors(root)
+    # Ten faces gone leave 3 x 10 boundary edges less those the faces shared.
+    assert 12 <= int(re.search(r"\((\d+) boundary", error).group(1)) <= 30, error
     assert re.fullmatch(
         rf"{root / 'model' / 'mesh.ply'}: the mesh is not closed \(\d+ boundary edges\)", error
     )

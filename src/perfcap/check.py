@@ -189,7 +189,7 @@ def model_problems(model, where: Path) -> list[str]:
 
     mesh = trimesh.Trimesh(model.vertices, model.faces, process=False)
     if not mesh.is_watertight:
-        boundary = int(np.sum(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)))
+        boundary = len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
         return [f"{where}: the mesh is not closed ({boundary} boundary edges)"]
     if not mesh.is_winding_consistent:
         return [f"{where}: the faces are not consistently oriented"]

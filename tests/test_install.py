@@ -40,7 +40,11 @@ def installed(tmp_path_factory) -> Path:
     (wheel,) = (root / "wheels").glob("perfcap-*.whl")
     venv.create(root / "env", system_site_packages=True, with_pip=False)
     python = root / "env" / "bin" / "python"
-    run([str(python), "-m", "pip", "install", "--no-deps", "-q", str(wheel)], root)
+    # --ignore-installed: a perfcap in the machine's site-packages must not stand in.
+    run(
+        [str(python), "-m", "pip", "install", "--no-deps", "--ignore-installed", "-q", str(wheel)],
+        root,
+    )
     return python
 
 
@@ -51,7 +55,8 @@ def test_the_wheel_carries_the_schema_and_the_assets(installed: Path, tmp_path: 
         "print(c.section_defaults('track')['method'])"
     )
     where, schema, method = run([str(installed), "-c", code], tmp_path).stdout.split()
-    assert "site-packages" in where and not where.startswith(str(REPO))
+    env = installed.parent.parent
+    assert where.startswith(str(env)) and "site-packages" in where, where
     assert schema == "True"
     assert method == "huang2013"
 

@@ -107,3 +107,31 @@ def test_figure_7_outliers_are_the_committed_ones():
     assert agrees(phantom, 100 * default["phantom_fraction"])
     assert agrees(recall, 100 * default["phantom_recall"])
     assert agrees(dropped, 100 * default["true_dropped"])
+
+
+def test_figure_6_bones_are_the_committed_ones():
+    table = pd.read_csv(PAPER / "fig6_bones.csv")
+    pooled = table[table["side"] == "pooled"].groupby("method")["sd_cm"]
+    text = README.replace("\n  ", " ")
+    low, high, low_c, high_c, default = re.search(
+        r"bone-length SD (\S+)-(\S+) cm with the bone binding \(huang2013\) against "
+        r"(\S+)-(\S+) cm without it \(cagniart2010\); with the default skeleton term (\S+) cm",
+        text,
+    ).groups()
+    assert agrees(low, pooled.min()["huang2013, lambda_l=0"])
+    assert agrees(high, pooled.max()["huang2013, lambda_l=0"])
+    assert agrees(low_c, pooled.min()["cagniart2010"])
+    assert agrees(high_c, pooled.max()["cagniart2010"])
+    assert agrees(default, pooled.max()["huang2013, lambda_l=100 (default)"])
+
+
+def test_views_are_the_committed_ones():
+    joint = pd.read_csv(PAPER / "views.csv").set_index("views")["joint_mm"]
+    text = README.replace("\n  ", " ")
+    two, low, high, four = re.search(
+        r"joint error (\S+) mm with 2 views, (\S+)-(\S+) mm with 3, 6, 8 and 12 ring views; "
+        r"4 ring views are worse \((\S+) mm\)",
+        text,
+    ).groups()
+    assert agrees(two, joint[2]) and agrees(four, joint[4])
+    assert agrees(low, joint[[3, 6, 8, 12]].min()) and agrees(high, joint[[3, 6, 8, 12]].max())

@@ -119,7 +119,7 @@ register:
   search_px_per_edge: 1.0
   headings: 12
   pitches: [0.0, 20.0, 40.0, 60.0, 80.0]
-  hypotheses: 3
+  hypotheses: 6
   fits: 3
   rounds: 2
   iterations: 15

@@ -149,7 +149,7 @@ class RegisterOptions:
     search_px_per_edge: float = 1.0
     headings: int = 12
     pitches: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0, 80.0)
-    hypotheses: int = 3
+    hypotheses: int = 6
     fits: int = 3
     rounds: int = 2
     iterations: int = 15

@@ -17,6 +17,11 @@ joint error of the last 10 frames over the first 10) and the statuses.
 
 ``--suite issue`` runs the tables of the tracking issue: clean 8-view sequences,
 noisy 4-view sequences (blobs and holes) and a 100-frame drift check.
+``--suite fast`` runs fast clips (kick and jumping jacks at ``--speed`` times their pace,
+1.5 by default) on 8 clean and 4 noisy views and prints, per clip, the true hands' and
+feet's fastest motion (cm per frame), the mean error of the wrists and ankles apart from
+the other joints, the longest run of frames with some joint more than 10 cm off, and
+the share of the observed silhouettes that the fit leaves uncovered.
 ``--sweep-patches`` and ``--sweep-targets`` (``partition.keep_fraction`` values) time
 the track stage against the number of patches and of targets.
 
@@ -38,8 +43,9 @@ from perfcap.dataset import open_dataset
 from perfcap.evaluate import bone_lengths_by_part, joint_error, overlap_errors, surface_error
 from perfcap.io import read_mesh
 from perfcap.pipeline import track_sequence
+from perfcap.render import render_silhouette
 from perfcap.silhouette import distance_fields
-from perfcap.skeleton import PART_NAMES
+from perfcap.skeleton import JOINT_NAMES, PART_NAMES
 from perfcap.stages import frame_masks
 from perfcap.synth import write_synthetic_dataset
 
@@ -50,14 +56,17 @@ HEADER = (
 )
 
 
-def make_dataset(root: Path, motion: str, frames: int, views: int, size, noise: bool, bvh):
+def make_dataset(
+    root: Path, motion: str, frames: int, views: int, size, noise: bool, bvh, speed: float = 1.0
+):
     """The cached synthetic dataset of a motion (rendered on first use)."""
     width, height = size
-    out = root / f"{motion}_{views}v_{width}x{height}_{frames}f{'_noisy' if noise else ''}"
+    pace = f"_x{speed:g}" if speed != 1.0 else ""
+    out = root / f"{motion}{pace}_{views}v_{width}x{height}_{frames}f{'_noisy' if noise else ''}"
     if (out / "dataset.json").exists():
         return out
     p = section_defaults("synth")
-    p.update(motion=motion, frames=frames, width=width, height=height)
+    p.update(motion=motion, frames=frames, width=width, height=height, speed=speed)
     if views == 4:
         p["rig"] = "humaneva"
     else:
@@ -76,6 +85,7 @@ def evaluate_sequence(ds, method: str, overrides: dict, overlap: bool = True) ->
     _, truth = ds.groundtruth_joints()
     faces = ds.model().faces
     rows = {k: [] for k in ("joint", "surf", "p95", "overlap", "secs", "parts", "iters")}
+    per_joint, uncovered = [], []
     statuses, joints, targets = [], [], []
     for out in track_sequence(
         ds,
@@ -86,6 +96,7 @@ def evaluate_sequence(ds, method: str, overrides: dict, overlap: bool = True) ->
     ):
         fit = out.fit
         rows["joint"].append(joint_error(fit.state.joints, truth[out.frame]))
+        per_joint.append(np.linalg.norm(fit.state.joints - truth[out.frame], axis=1))
         tv, tf, _ = read_mesh(ds.groundtruth_mesh_path(out.frame))
         mean, p95 = surface_error(fit.vertices, tv, tf)
         rows["surf"].append(mean)
@@ -95,6 +106,7 @@ def evaluate_sequence(ds, method: str, overrides: dict, overlap: bool = True) ->
             rows["overlap"].append(
                 np.nanmean(overlap_errors(ds.cameras, fit.vertices, faces, masks))
             )
+            uncovered.append(uncovered_share(ds.cameras, fit.vertices, faces, masks))
         rows["secs"].append(fit.seconds)
         rows["parts"].append(
             [fit.timings.get(k, 0.0) for k in ("e_step", "silhouette", "assembly", "solve")]
@@ -105,6 +117,7 @@ def evaluate_sequence(ds, method: str, overrides: dict, overlap: bool = True) ->
         keep = out.targets.get("keep")
         targets.append(int(np.count_nonzero(keep)) if keep is not None else out.hull_points)
     bones = bone_lengths_by_part(np.array(joints))
+    per_joint = np.array(per_joint)  # (frames, 15), metres
     sd = {PART_NAMES[p]: float(np.std(v)) for p, v in bones.items()}
     jerr = np.array(rows["joint"])
     names, counts = np.unique(statuses, return_counts=True)
@@ -122,7 +135,71 @@ def evaluate_sequence(ds, method: str, overrides: dict, overlap: bool = True) ->
         "status": ", ".join(f"{n} {c}" for n, c in zip(names, counts, strict=True)),
         "targets": float(np.median(targets)),
         "joint_series": jerr,
+        "extremities": float(per_joint[:, EXTREMITIES].mean()),
+        "others": float(per_joint[:, OTHERS].mean()),
+        "longest_off": longest_run(per_joint.max(axis=1) > 0.10),
+        "uncovered": float(np.mean(uncovered)) if uncovered else float("nan"),
     }
+
+
+#: Wrists and ankles (the fast ends of the limbs), and the joints other than them and the
+#: pelvis (the joint error's 14 without the extremities).
+EXTREMITIES = [JOINT_NAMES.index(n) for n in ("wrist_l", "wrist_r", "ankle_l", "ankle_r")]
+OTHERS = [j for j in range(1, len(JOINT_NAMES)) if j not in EXTREMITIES]
+
+
+def longest_run(flags: np.ndarray) -> int:
+    """Length of the longest run of True in a 1-D bool array."""
+    best = run = 0
+    for flag in flags:
+        run = run + 1 if flag else 0
+        best = max(best, run)
+    return best
+
+
+def uncovered_share(cameras, vertices, faces, masks) -> float:
+    """Mean over views of the observed silhouette's share that the fit does not cover, %."""
+    shares = []
+    for cam, mask in zip(cameras, masks, strict=True):
+        if mask is None or not mask.any():
+            continue
+        rendered = render_silhouette(cam, vertices, faces)
+        shares.append(100.0 * np.count_nonzero(mask & ~rendered) / np.count_nonzero(mask))
+    return float(np.mean(shares)) if shares else float("nan")
+
+
+def peak_speed(ds) -> float:
+    """The true wrists' and ankles' fastest motion between two frames, cm per frame."""
+    _, truth = ds.groundtruth_joints()
+    steps = np.linalg.norm(np.diff(truth[:, EXTREMITIES], axis=0), axis=2)
+    return 100.0 * float(steps.max())
+
+
+def fast_table(root: Path, args, methods, overrides) -> None:
+    """The fast clips on 8 clean and 4 noisy views (module docstring)."""
+    print(
+        f"\nFast clips at {args.speed:g}x pace, {args.frames} frames, {args.width}x{args.height}"
+        f"; overrides {overrides}"
+    )
+    print(
+        f"{'motion':<14}{'views':<10}{'method':<14}{'peak cm/f':>10}{'wrist+ankle mm':>15}"
+        f"{'other mm':>9}{'run >10cm':>10}{'uncovered %':>12}{'overlap %':>10}{'s/frame':>8}"
+        "  status"
+    )
+    for views, noise, label in ((8, False, "8 clean"), (4, True, "4 noisy")):
+        for motion in ("kick", "jumping_jacks"):
+            size = (args.width, args.height)
+            path = make_dataset(root, motion, args.frames, views, size, noise, args.bvh, args.speed)
+            ds = open_dataset(path)
+            for method in methods:
+                m = evaluate_sequence(ds, method, overrides)
+                print(
+                    f"{motion:<14}{label:<10}{method:<14}{peak_speed(ds):10.1f}"
+                    f"{1000 * m['extremities']:15.1f}{1000 * m['others']:9.1f}"
+                    f"{m['longest_off']:10d}{m['uncovered']:12.2f}{m['overlap']:10.2f}"
+                    f"{m['secs']:8.3f}  {m['status']}",
+                    flush=True,
+                )
 
 
 def row(motion: str, method: str, m: dict) -> str:
@@ -251,7 +328,8 @@ def main() -> None:
     )
     parser.add_argument("--workdir", help="keep the synthetic datasets here and reuse them")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
-    parser.add_argument("--suite", choices=["issue"], help="run the issue's tables")
+    parser.add_argument("--suite", choices=["issue", "fast"], help="run a suite of tables")
+    parser.add_argument("--speed", type=float, default=1.5, help="pace of the fast clips")
     parser.add_argument("--sweep-patches", help="comma-separated model.n_patches values")
     parser.add_argument("--sweep-targets", help="comma-separated partition.keep_fraction values")
     parser.add_argument("--repeat", type=int, default=3, help="timed runs per frame in sweeps")
@@ -272,6 +350,8 @@ def main() -> None:
         if args.sweep_targets:
             values = [float(v) for v in args.sweep_targets.split(",")]
             sweep(root, args, overrides, "partition.keep_fraction", values)
+    elif args.suite == "fast":
+        fast_table(root, args, methods, overrides)
     elif args.suite == "issue":
         table(root, args, motions, methods, args.frames, 8, False, overrides)
         table(root, args, motions, methods, args.frames, 4, True, overrides)

@@ -10,6 +10,7 @@ import numpy as np
 
 from perfcap.dataset import Dataset
 from perfcap.errors import InputError
+from perfcap.model import mean_edge_length, mesh_edges
 
 
 @dataclass
@@ -151,22 +152,6 @@ MAX_OUTSIDE = 0.1
 PLACEMENT_EDGES = 2.0
 
 
-def mean_edge_length(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Mean length of a triangle mesh's edges (each counted once per face side).
-
-    Parameters
-    ----------
-    vertices : (V, 3) float, metres
-    faces : (F, 3) int
-
-    Returns
-    -------
-    float, metres
-    """
-    tri = vertices[faces]
-    return float(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).mean())
-
-
 def model_problems(model, where: Path) -> list[str]:
     """What is wrong with a supplied model's surface and skeleton, one line each.
 
@@ -198,7 +183,7 @@ def model_problems(model, where: Path) -> list[str]:
             f"{where}: the faces point inward (signed volume {mesh.volume:.3f} m^3): "
             "flip their winding"
         ]
-    tolerance = PLACEMENT_EDGES * mean_edge_length(model.vertices, model.faces)
+    tolerance = PLACEMENT_EDGES * mean_edge_length(model.vertices, mesh_edges(model.faces))
     depth = trimesh.proximity.signed_distance(mesh, model.joints)  # > 0 inside
     outside = np.flatnonzero(depth < -tolerance)
     if len(outside):
@@ -238,7 +223,7 @@ def placement_problems(
     from perfcap.skeleton import JOINT_NAMES
 
     fields = distance_fields(list(cameras), list(masks))
-    tolerance = PLACEMENT_EDGES * mean_edge_length(model.vertices, model.faces)
+    tolerance = PLACEMENT_EDGES * mean_edge_length(model.vertices, mesh_edges(model.faces))
     outside = outside_fraction(fields, model.vertices, tolerance)
     if outside <= MAX_OUTSIDE:
         return []

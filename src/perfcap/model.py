@@ -241,6 +241,22 @@ def mesh_edges(faces: np.ndarray) -> np.ndarray:
     return np.unique(e, axis=0)
 
 
+def mean_edge_length(vertices: np.ndarray, edges: np.ndarray) -> float:
+    """Mean length of a mesh's edges.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float, metres
+    edges : (E, 2) int
+        From :func:`mesh_edges`.
+
+    Returns
+    -------
+    float, metres
+    """
+    return float(np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1).mean())
+
+
 def edge_graph(n_vertices: int, edges: np.ndarray, weights: np.ndarray) -> sp.csr_matrix:
     """Symmetric sparse graph of weighted edges.
 
@@ -966,7 +982,7 @@ def _check_inputs(
             f"{mesh}: mesh has {n_comp} connected components (counting unused vertices); "
             "the reference model must be a single piece"
         )
-    mean_edge = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1).mean()
+    mean_edge = mean_edge_length(vertices, edges)
     for a in np.unique(labels):  # parts without vertices have no patch, hence no bone
         for b in CHILDREN[a]:
             if np.linalg.norm(joints[a] - joints[b]) <= BONE_MIN_EDGES * mean_edge:
@@ -1045,7 +1061,7 @@ def build_model(
     vertex_patch, seeds = patch_cells(
         vertices, faces, labels, n_patches, respect_parts, lloyd_iterations, seed
     )
-    mean_edge = float(np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1).mean())
+    mean_edge = mean_edge_length(vertices, edges)
     centres = patch_centres(vertices, vertex_patch, n_patches)
     adjacency = patch_adjacency(edges, vertex_patch, n_patches)
     radius = patch_radius(vertices, edges, vertex_patch, seeds, mean_edge)

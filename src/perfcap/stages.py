@@ -113,7 +113,8 @@ def run_hull(spec: dict, frame: int, params: dict, out: PathLike) -> None:
         options["box"] = np.asarray(options["box"], dtype=np.float64)
     result = carve_hull(dataset.cameras, masks, frame=frame, **options)
     write_hull(out, result)
-    missing = [c.name for c, m in zip(dataset.cameras, masks, strict=True) if m is None]
+    used = views_used(dataset, masks)
+    missing = [c.name for c in dataset.cameras if c.name not in used]
     logger.info(
         "hull frame %d: %d vertices%s%s in %.2f s",
         frame,

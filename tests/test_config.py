@@ -58,6 +58,12 @@ def test_every_key_is_documented(section):
         (lambda c: c["datasets"].update(x={"format": "vlasic"}), "datasets.x: give exactly"),
         (lambda c: c["datasets"].update(y={"path": "a", "format": "hdf5"}), "datasets.y.format"),
         (lambda c: c["datasets"].update(z={"path": "a", "frames": [4]}), "datasets.z.frames"),
+        (
+            lambda c: c["datasets"].update(m={"path": "a", "missing_views": "maybe"}),
+            "datasets.m.missing_views: 'maybe' is not one of ['error', 'skip']",
+        ),
+        (lambda c: c["datasets"].update(u={"path": "a", "up": "z"}), "datasets.u.up"),
+        (lambda c: c["datasets"].update(f={"path": "a", "fps": 0}), "datasets.f.fps"),
     ],
 )
 def test_bad_config_names_the_key(config, edit, message):

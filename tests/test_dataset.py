@@ -526,3 +526,16 @@ def test_weight_rows_not_summing_to_one_are_named(kicking: Path, tmp_path: Path)
         f"{root / 'model' / 'skinning.npz'}: weight rows must sum to 1 "
         "(1 do not; row 7 sums to 0.5)"
     )
+
+
+def test_a_bad_missing_view_policy_is_named(native: Path):
+    from perfcap.stages import open_spec
+
+    with pytest.raises(InputError, match=r"^missing_views must be one of error, skip, got 'x'$"):
+        open_spec({"path": str(native), "missing_views": "x"})
+    meta = json.loads((native / "dataset.json").read_text())
+    (native / "dataset.json").write_text(json.dumps({**meta, "missing_views": "x"}))
+    with pytest.raises(
+        InputError, match=rf"^{native / 'dataset.json'}: missing_views must be one of error, skip"
+    ):
+        open_dataset(native)

@@ -201,8 +201,8 @@ def test_missing_views_stop_the_dataset_or_are_skipped_without_losing_the_track(
     assert table["missing_views"][6] == views[5].name
     assert set(table["status"][1:]) <= {"ok", "retried"}
     joint = table["joint_mm"].to_numpy(dtype=float)
-    # Measured: 2-3 mm on every frame, with or without the missing view.
-    assert joint[1:].max() < 8.0
+    # Measured: 1.2-2.4 mm on every frame, with or without the missing view.
+    assert joint[1:].max() < 6.0
     summary = json.loads((tmp_path / "results/rec/eval/summary.json").read_text())
     assert summary["frames_with_missing_views"] == 4
 

@@ -70,6 +70,11 @@ def check_dataset(
     CheckReport
     """
     report = CheckReport()
+    if frames is None or not len(frames):
+        # A recording's takes and plates, checked with the cameras.
+        report.errors += getattr(dataset, "recording_problems", list)()
+    if frames is None and dataset.format == "video" and not dataset.has_silhouettes():
+        frames = []  # not segmented yet: the silhouettes stage makes them
     frames = dataset.frames if frames is None else [int(f) for f in frames]
     for frame in frames:
         try:

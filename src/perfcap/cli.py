@@ -19,7 +19,7 @@ MAX_ERRORS_SHOWN = 20
 def _add_dataset_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", help="dataset folder")
     parser.add_argument(
-        "--format", default="native", choices=("native", "vlasic"), help="dataset layout"
+        "--format", default="native", choices=("native", "vlasic", "video"), help="dataset layout"
     )
     parser.add_argument(
         "--frames", nargs=2, type=int, metavar=("FIRST", "LAST"), help="inclusive frame range"
@@ -31,7 +31,21 @@ def _add_dataset_args(parser: argparse.ArgumentParser) -> None:
         help="a missing or unreadable silhouette is an error or a skipped view (default: "
         "the dataset's own policy, error unless its dataset.json says skip)",
     )
-    parser.add_argument("--fps", type=float, help="frame rate of a vlasic dataset (default 30)")
+    parser.add_argument(
+        "--fps", type=float, help="frame rate of a vlasic (default 30) or video dataset"
+    )
+    video = parser.add_argument_group("video datasets (--format video)")
+    video.add_argument("--units", choices=("m", "cm", "mm"), help="calibration units (default m)")
+    video.add_argument("--take", help="take pattern (default {camera}/video)")
+    video.add_argument("--plate", help="background plate pattern (default {camera}/background)")
+    video.add_argument("--calibration", help="calibration file pattern, e.g. {camera}/config.xml")
+    video.add_argument(
+        "--offset",
+        action="append",
+        metavar="CAMERA=N",
+        help="frames to skip at the start of a camera's take; repeatable",
+    )
+    video.add_argument("--silhouettes", help="silhouettes folder (default: <results>/silhouettes)")
 
 
 def _open(args: argparse.Namespace):
@@ -122,7 +136,31 @@ def _stage_params(section: str, assignments: list[str] | None) -> dict:
 
 def _spec(args: argparse.Namespace) -> dict:
     spec = {"path": args.dataset, "format": args.format, "frames": args.frames}
-    return {**spec, "up": args.up, "fps": args.fps, "missing_views": args.missing_views}
+    spec = {**spec, "up": args.up, "fps": args.fps, "missing_views": args.missing_views}
+    if args.format == "video":
+        spec["video"] = _video_spec(args)
+    return spec
+
+
+def _video_spec(args: argparse.Namespace) -> dict:
+    """A video dataset's layout from the command line."""
+    offsets = {}
+    for item in args.offset or []:
+        camera, sep, value = item.partition("=")
+        if not sep or not value.strip().isdigit():
+            raise InputError(f"--offset {item!r}: expected CAMERA=N with N >= 0")
+        offsets[camera] = int(value)
+    results = Path(args.results) if getattr(args, "results", None) else None
+    if results is None:
+        results = Path("results") / Path(args.dataset).name
+    return {
+        "take": args.take,
+        "plate": args.plate,
+        "calibration": args.calibration,
+        "units": args.units,
+        "frame_offsets": offsets,
+        "silhouettes": args.silhouettes or str(results / "silhouettes"),
+    }
 
 
 def _results(args: argparse.Namespace) -> Path:
@@ -154,6 +192,28 @@ def cmd_model(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else _results(args) / "model.npz"
     run_model(_spec(args), _stage_params("model", args.set), out)
     print(f"wrote {out}")
+    return 0
+
+
+def cmd_silhouettes(args: argparse.Namespace) -> int:
+    from perfcap.logs import configure
+    from perfcap.stages import run_background, run_silhouettes
+
+    configure()
+    if args.format != "video":
+        raise InputError(
+            f"{args.dataset}: silhouettes are made for video datasets (--format video)"
+        )
+    params = _stage_params("silhouettes", args.set)
+    spec = _spec(args)
+    folder = Path(spec["video"]["silhouettes"])
+    background = folder.parent / "background.npz"
+    if not background.is_file():
+        run_background(spec, params, background)
+        print(f"wrote {background}")
+    record = _frame_file(folder, args.frame, ".json")
+    run_silhouettes(spec, args.frame, params, background, record)
+    print(f"wrote {folder}/<camera>/{record.stem}.png and {record}")
     return 0
 
 
@@ -308,6 +368,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_stage_args(p, "model", frame=False)
     p.add_argument("--out", help="model file (default: <results>/model.npz)")
     p.set_defaults(func=cmd_model)
+
+    p = sub.add_parser(
+        "silhouettes", help="segment one frame of a video dataset (learns the plates first)"
+    )
+    _add_stage_args(p, "silhouettes", frame=True)
+    p.set_defaults(func=cmd_silhouettes)
 
     p = sub.add_parser("hull", help="carve one frame's visual hull")
     _add_stage_args(p, "hull", frame=True)

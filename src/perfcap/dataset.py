@@ -23,7 +23,7 @@ from perfcap.io import atomic_output, load_npz, read_json, read_mesh, write_json
 from perfcap.skeleton import JOINT_NAMES, N_JOINTS, PARENTS, PART_JOINTS, parts_from_weights
 
 FORMAT_VERSION = 1
-FORMATS = ("native", "vlasic")
+FORMATS = ("native", "vlasic", "video")
 UP_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 PROJECTION_RESIDUAL_LIMIT = 1e-6
 """Largest accepted relative residual when splitting a P matrix into K [R | t]."""
@@ -468,6 +468,7 @@ def open_dataset(
     frames: tuple[int, int] | None = None,
     up: str | None = None,
     fps: float | None = None,
+    video: dict | None = None,
 ) -> Dataset:
     """Open a dataset with the reader for its layout.
 
@@ -475,15 +476,19 @@ def open_dataset(
     ----------
     path : path-like
         Dataset folder.
-    format : {'native', 'vlasic'}
+    format : {'native', 'vlasic', 'video'}
         Layout.
     frames : (first, last), optional
         Inclusive frame sub-range.
     up : str, optional
-        Up axis of a ``vlasic`` dataset (default ``+y``); a native dataset has its own
-        in ``dataset.json``.
+        Up axis of a ``vlasic`` (default ``+y``) or ``video`` dataset (default ``+z``); a
+        native dataset has its own in ``dataset.json``.
     fps : float, optional
-        Frame rate of a ``vlasic`` dataset (default 30); native: ``dataset.json``.
+        Frame rate of a ``vlasic`` dataset (default 30) or a ``video`` one (default: the
+        takes'); native: ``dataset.json``.
+    video : dict, optional
+        A ``video`` dataset's layout (:class:`perfcap.video.VideoLayout` keys) and
+        ``silhouettes``, the folder the silhouettes stage writes.
 
     Returns
     -------
@@ -500,10 +505,22 @@ def open_dataset(
         return VlasicDataset(
             path, frames=frames, up="+y" if up is None else up, fps=30.0 if fps is None else fps
         )
+    if format == "video":
+        from perfcap.video import VideoDataset, VideoLayout
+
+        video = video or {}
+        return VideoDataset(
+            path,
+            VideoLayout.from_spec(video),
+            silhouettes=video.get("silhouettes"),
+            frames=frames,
+            fps=fps,
+            up="+z" if up is None else up,
+        )
     raise InputError(f"unknown dataset format {format!r} (expected one of {', '.join(FORMATS)})")
 
 
-def list_frames(path: str | Path, format: str = "native") -> list[int]:
+def list_frames(path: str | Path, format: str = "native", video: dict | None = None) -> list[int]:
     """The frames of a dataset, found cheaply (no image is opened).
 
     Used when the workflow is parsed, which happens once per job on a cluster.
@@ -512,13 +529,19 @@ def list_frames(path: str | Path, format: str = "native") -> list[int]:
     ----------
     path : path-like
         Dataset folder.
-    format : {'native', 'vlasic'}
+    format : {'native', 'vlasic', 'video'}
+    video : dict, optional
+        A ``video`` dataset's layout (see :func:`open_dataset`).
 
     Returns
     -------
     list of int
     """
     path = Path(path)
+    if format == "video":
+        from perfcap.video import VideoLayout, list_video_frames
+
+        return list_video_frames(path, VideoLayout.from_spec(video))
     if format == "native":
         meta_path = path / "dataset.json"
         first, last = _frame_range(read_json(meta_path).get("frames"), meta_path)
@@ -539,7 +562,9 @@ def list_frames(path: str | Path, format: str = "native") -> list[int]:
     raise InputError(f"unknown dataset format {format!r} (expected one of {', '.join(FORMATS)})")
 
 
-def calibration_files(path: str | Path, format: str = "native") -> list[Path]:
+def calibration_files(
+    path: str | Path, format: str = "native", video: dict | None = None
+) -> list[Path]:
     """The files a dataset's cameras and frames are read from (no image is opened).
 
     What every workflow stage reading the dataset depends on.
@@ -548,15 +573,26 @@ def calibration_files(path: str | Path, format: str = "native") -> list[Path]:
     ----------
     path : path-like
         Dataset folder.
-    format : {'native', 'vlasic'}
+    format : {'native', 'vlasic', 'video'}
+    video : dict, optional
+        A ``video`` dataset's layout (see :func:`open_dataset`).
 
     Returns
     -------
     list of Path
         Native: ``dataset.json`` and ``cameras.json``; vlasic: every
-        ``calibration/Camera*.Pmat.cal``, in camera order.
+        ``calibration/Camera*.Pmat.cal``, in camera order; video: every camera's
+        calibration files.
     """
     root = Path(path)
+    if format == "video":
+        from perfcap.video import VideoLayout, calibration_paths, camera_names
+
+        layout = VideoLayout.from_spec(video)
+        files: list[Path] = []
+        for camera in camera_names(root, layout):
+            files += [p for p in calibration_paths(root, layout, camera) if p not in files]
+        return files
     if format == "native":
         return [root / "dataset.json", root / "cameras.json"]
     if format == "vlasic":

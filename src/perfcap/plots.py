@@ -906,6 +906,90 @@ def plot_overlays(
         return _save_png(fig, path)
 
 
+def outlined_image(image: np.ndarray, mask: np.ndarray, thickness: int = 2) -> np.ndarray:
+    """A camera image with a silhouette's contours drawn on it.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8
+        BGR, as OpenCV reads it.
+    mask : (H, W) bool
+    thickness : int, pixels
+
+    Returns
+    -------
+    (H, W, 3) uint8
+        RGB, for matplotlib.
+    """
+    import cv2
+
+    if image.shape[:2] != mask.shape:
+        raise ValueError(f"outlined_image: image {image.shape[:2]} and mask {mask.shape} differ")
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    rgb = np.ascontiguousarray(image[..., ::-1])
+    cv2.drawContours(rgb, contours, -1, (40, 220, 60), thickness)
+    return rgb
+
+
+def plot_silhouettes(
+    images: Sequence[np.ndarray],
+    masks: Sequence[np.ndarray],
+    path: PathLike,
+    names: Sequence[str],
+    notes: Sequence[str] | None = None,
+    title: str | None = None,
+    columns: int = 4,
+) -> Path:
+    """Every view of one frame with its silhouette outlined, in a grid.
+
+    Parameters
+    ----------
+    images : sequence of (H_i, W_i, 3) uint8
+        BGR camera images.
+    masks : sequence of (H_i, W_i) bool
+    path : path-like
+        Destination PNG.
+    names : sequence of str
+        View names (panel titles).
+    notes : sequence of str, optional
+        A second title line per view.
+    title : str, optional
+    columns : int
+
+    Returns
+    -------
+    Path
+    """
+    if not len(images) or len(images) != len(masks) or len(names) != len(images):
+        raise ValueError(
+            f"plot_silhouettes: {len(images)} images, {len(masks)} masks, {len(names)} names"
+        )
+    cols = max(1, min(columns, len(images)))
+    rows = math.ceil(len(images) / cols)
+    aspect = images[0].shape[0] / images[0].shape[1]
+    panel_w = 3.2
+    width, height = panel_w * cols, (panel_w * aspect + 0.45) * rows + 0.5
+    with _figure((width, height)) as fig:
+        top = 0.5 / height
+        cell_w, cell_h = 1.0 / cols, (1.0 - top) / rows
+        for i, (image, mask, name) in enumerate(zip(images, masks, names, strict=True)):
+            r, c = divmod(i, cols)
+            ax = fig.add_axes(
+                (
+                    c * cell_w + 0.02 * cell_w,
+                    1.0 - top - (r + 1) * cell_h,
+                    0.96 * cell_w,
+                    0.86 * cell_h,
+                )
+            )
+            ax.imshow(outlined_image(image, np.asarray(mask, dtype=bool)), interpolation="none")
+            ax.set_axis_off()
+            label = name if notes is None else f"{name}\n{notes[i]}"
+            ax.set_title(label, fontsize=8)
+        fig.suptitle(title or "Silhouettes", y=1.0 - 0.1 / height, va="top")
+        return _save_png(fig, path)
+
+
 # ---------------------------------------------------------------------------------------
 # 4./5. Mesh and skeleton pictures
 # ---------------------------------------------------------------------------------------

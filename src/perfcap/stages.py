@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perfcap.dataset import MISSING_VIEWS, Dataset, open_dataset
+from perfcap.dataset import MISSING_VIEWS, Dataset, frame_name, open_dataset
 from perfcap.errors import InputError
 
 logger = logging.getLogger("perfcap")
@@ -40,6 +40,7 @@ def open_spec(spec: dict, holdout: bool = False) -> Dataset:
         frames=frames,
         up=spec.get("up"),
         fps=spec.get("fps"),
+        video=spec.get("video"),
     )
     # The config's policy wins over the dataset's own (dataset.json, "error" by default).
     policy = spec.get("missing_views")
@@ -100,6 +101,112 @@ def frame_masks(dataset: Dataset, frame: int) -> list[np.ndarray | None]:
 def views_used(dataset: Dataset, masks: Sequence) -> list[str]:
     """Names of the views whose silhouette a frame has (``masks`` from :func:`frame_masks`)."""
     return [cam.name for cam, mask in zip(dataset.cameras, masks, strict=True) if mask is not None]
+
+
+def _video_dataset(spec: dict):
+    """A ``video`` dataset with every view (held-out ones get silhouettes too)."""
+    dataset = open_spec(spec, holdout=True)
+    if dataset.format != "video":
+        raise InputError(
+            f"{spec['path']}: the silhouettes stage is for video datasets (format: video), "
+            f"this one is {dataset.format}"
+        )
+    return dataset
+
+
+def run_background(spec: dict, params: dict, out: PathLike) -> None:
+    """Stage ``background``: learn every camera's empty scene from its plate (one NPZ)."""
+    from perfcap.io import save_npz
+    from perfcap.segment import learn_background
+
+    dataset = _video_dataset(spec)
+    arrays = {}
+    for camera in dataset.cameras:
+        start = time.perf_counter()
+        plate = dataset.plate(camera.name)
+        model = learn_background(
+            plate.frames(limit=params["plate_frames"]), params["noise_floor"], params["jitter_px"]
+        )
+        # float16 keeps 0.1 grey levels and loads at once (no deflate) in each frame's job.
+        arrays.update({k: v.astype(np.float16) for k, v in model.to_arrays(camera.name).items()})
+        logger.info(
+            "background %s: %s, %d of %d frames in %.2f s",
+            camera.name,
+            plate.path,
+            min(plate.count, params["plate_frames"]),
+            plate.count,
+            time.perf_counter() - start,
+        )
+    save_npz(out, arrays, compress=False)
+
+
+def run_silhouettes(
+    spec: dict, frame: int, params: dict, background: PathLike, out: PathLike
+) -> dict:
+    """Stage ``silhouettes``: one frame's silhouettes of a video dataset.
+
+    Writes ``<silhouettes>/<camera>/<frame>.png`` for every camera, then ``out`` (JSON:
+    per view what the clean-up and the agreement step did), last, so that an interrupted
+    job leaves no record and reruns.
+    """
+    from perfcap.dataset import write_silhouette
+    from perfcap.io import load_npz, write_json
+    from perfcap.segment import BackgroundModel, segment_views
+
+    dataset = _video_dataset(spec)
+    names = [c.name for c in dataset.cameras]
+    arrays = load_npz(background, required=tuple(f"{n}.mean" for n in names))
+    models = [BackgroundModel.from_arrays(arrays, n) for n in names]
+    start = time.perf_counter()
+    images = [dataset.image(n, frame) for n in names]
+    read = time.perf_counter()
+    held_out = set(spec.get("holdout") or [])
+    masks, stats = segment_views(
+        dataset.cameras, images, models, params, [n not in held_out for n in names]
+    )
+    done = time.perf_counter()
+    for name, mask in zip(names, masks, strict=True):
+        write_silhouette(dataset.silhouette_path(name, frame), mask)
+    record = {"frame": int(frame), "views": dict(zip(names, stats, strict=True))}
+    write_json(out, record)
+    absent = [n for n, s in zip(names, stats, strict=True) if not s["subject"]]
+    logger.info(
+        "silhouettes frame %d: %d views, read %.3f s, segmented %.3f s (%.3f s per view)%s",
+        frame,
+        len(names),
+        read - start,
+        done - read,
+        (done - start) / len(names),
+        f"; no subject in {', '.join(absent)}" if absent else "",
+    )
+    return record
+
+
+def run_silhouettes_plot(spec: dict, frame: int, out: PathLike) -> None:
+    """Figure of one frame's silhouettes outlined on every view (the report's)."""
+    from perfcap.io import read_json
+    from perfcap.plots import plot_silhouettes
+
+    dataset = _video_dataset(spec)
+    record = read_json(Path(dataset.silhouette_root) / f"{frame_name(frame)}.json")
+    names = [c.name for c in dataset.cameras]
+    notes = []
+    for name in names:
+        view = record.get("views", {}).get(name, {})
+        notes.append(
+            f"{100 * view.get('foreground', 0.0):.1f} % fg, "
+            f"{view.get('removed_blobs', 0)} blob(s) out, "
+            f"{view.get('filled_pixels', 0)} px in"
+        )
+    plot_silhouettes(
+        [dataset.image(n, frame) for n in names],
+        [dataset.silhouette(n, frame) for n in names],
+        out,
+        names,
+        notes,
+        title=f"{dataset.name}, frame {frame}: silhouettes",
+        columns=2 if len(names) <= 4 else 4,
+    )
 
 
 def run_hull(spec: dict, frame: int, params: dict, out: PathLike) -> None:

@@ -11,6 +11,7 @@ from perfcap.config import SCHEMA_PATH, stage_params, validate_config
 from perfcap.dataset import calibration_files, frame_name, list_frames, silhouette_files
 from perfcap.errors import InputError
 from perfcap.stages import report_frames
+from perfcap.video import VideoLayout, recording_files
 
 CONFIG_SCHEMA = str(SCHEMA_PATH)
 
@@ -46,6 +47,30 @@ def dataset_format(ds):
     return config["datasets"][ds].get("format", "native")
 
 
+def is_video(ds):
+    """Whether a dataset is a video recording (silhouettes made by the workflow)."""
+    return dataset_format(ds) == "video"
+
+
+#: Keys of a video dataset's entry that say where its files are.
+VIDEO_KEYS = ("take", "plate", "calibration", "units", "frame_offsets")
+
+
+def video_spec(ds):
+    """A video dataset's layout and the folder its silhouettes go to (None otherwise)."""
+    if not is_video(ds):
+        return None
+    entry = config["datasets"][ds]
+    spec = {key: entry[key] for key in VIDEO_KEYS if key in entry}
+    spec["silhouettes"] = f"results/{ds}/silhouettes"
+    return spec
+
+
+def silhouettes_record(ds, frame):
+    """The silhouettes stage's record of one frame of a video dataset."""
+    return f"results/{ds}/silhouettes/{frame_name(int(frame))}.json"
+
+
 @cache
 def dataset_frames(ds):
     """Frame numbers of a dataset, in order."""
@@ -56,7 +81,7 @@ def dataset_frames(ds):
         first, last = entry["frames"]
         return list(range(first, last + 1))
     try:
-        return list_frames(entry["path"], dataset_format(ds))
+        return list_frames(entry["path"], dataset_format(ds), video_spec(ds))
     except InputError as exc:
         raise WorkflowError(f"dataset {ds}: {exc}") from None
 
@@ -82,12 +107,27 @@ def recorded_files(ds, frames=()):
         return [dataset_dir(ds)]
     path, layout = dataset_dir(ds), dataset_format(ds)
     try:
-        files = list(calibration_files(path, layout))
+        files = list(calibration_files(path, layout, video_spec(ds)))
+        if is_video(ds):
+            # A video's silhouettes are the silhouettes stage's: its record, made last.
+            return [str(f) for f in files if f.is_file()] + [
+                silhouettes_record(ds, frame) for frame in frames
+            ]
         for frame in frames:
             files += silhouette_files(path, layout, int(frame))
     except InputError as exc:
         raise WorkflowError(f"dataset {ds}: {exc}") from None
     return [str(f) for f in files if f.is_file()]
+
+
+def recording_input(wildcards):
+    """A video dataset's takes, plates and calibration (what its silhouettes come from)."""
+    ds = wildcards.ds
+    try:
+        files = recording_files(dataset_dir(ds), VideoLayout.from_spec(video_spec(ds)))
+    except InputError as exc:
+        raise WorkflowError(f"dataset {ds}: {exc}") from None
+    return [str(f) for f in files]
 
 
 def dataset_input(wildcards):
@@ -109,6 +149,9 @@ def check_input(wildcards):
     ds = wildcards.ds
     own = model_files(ds)
     first = dataset_frames(ds)[:1] if own else []
+    if is_video(ds):
+        # The recording itself; silhouettes are made after this check.
+        return {"dataset": recording_input(wildcards), "model": own}
     return {"dataset": recorded_files(ds, first), "model": own}
 
 
@@ -161,6 +204,7 @@ def dataset_spec(wildcards):
         "up": entry.get("up"),
         "fps": entry.get("fps"),
         "missing_views": entry.get("missing_views"),
+        "video": video_spec(ds),
     }
 
 
@@ -371,10 +415,40 @@ def pictured_frames(ds):
     return [frame_name(f) for f in report_frames(dataset_frames(ds))]
 
 
+def silhouettes_params(wildcards):
+    """Effective silhouettes parameters of a dataset."""
+    return stage_params(config, wildcards.ds, "silhouettes", CONFIG_SCHEMA)
+
+
+def silhouettes_inputs(wildcards):
+    """A video frame's takes and the background models, after the dataset's check."""
+    ds = wildcards.ds
+    return {
+        "background": f"results/{ds}/background.npz",
+        "recording": recording_input(wildcards),
+        "own_checks": [f"results/{ds}/check/dataset.txt"],
+    }
+
+
+def until(ds):
+    """How far the default target goes for a dataset (config ``until``)."""
+    return config["datasets"][ds].get("until", "track")
+
+
 def all_targets():
     """Everything `snakemake` builds by default."""
     targets = []
     for ds in DATASETS:
+        if is_video(ds):
+            for frame in pictured_frames(ds):
+                targets.append(f"results/{ds}/plots/silhouettes_{frame}.png")
+        if until(ds) == "silhouettes":
+            targets += [silhouettes_record(ds, f) for f in dataset_frames(ds)]
+            continue
+        if until(ds) == "hull":
+            targets.append(f"results/{ds}/check.txt")
+            targets += [f"results/{ds}/hull/{f}.ply" for f in frame_names(ds)]
+            continue
         targets.append(f"results/{ds}/check.txt")
         targets.append(f"results/{ds}/eval/summary.json")
         targets.append(f"results/{ds}/export")

@@ -30,6 +30,23 @@ $defs:
       respect_parts: {type: boolean}
       lloyd_iterations: {type: integer, minimum: 0}
       seed: {type: integer, minimum: 0}
+  silhouettes:
+    type: object
+    additionalProperties: false
+    properties:
+      plate_frames: {type: integer, minimum: 1}
+      noise_floor: {type: number, exclusiveMinimum: 0}
+      jitter_px: {type: number, minimum: 0}
+      threshold: {type: number, exclusiveMinimum: 0}
+      shadow: {type: number, minimum: 0, maximum: 1}
+      highlight: {type: number, minimum: 1}
+      min_area: {type: number, minimum: 0, maximum: 1}
+      max_hole: {type: number, minimum: 0, maximum: 1}
+      min_person: {type: number, minimum: 0, maximum: 1}
+      consistency: {type: boolean}
+      consistency_voxel: {type: number, exclusiveMinimum: 0}
+      support: {type: number, minimum: 0, maximum: 1}
+      weak: {type: number, minimum: 0}
   hull:
     type: object
     additionalProperties: false
@@ -200,8 +217,16 @@ properties:
       additionalProperties: false
       properties:
         path: {type: string, minLength: 1}
-        format: {type: string, enum: [native, vlasic]}
+        format: {type: string, enum: [native, vlasic, video]}
         frames: {$ref: "#/$defs/frame_range"}
+        until: {type: string, enum: [silhouettes, hull, track]}
+        units: {type: string, enum: [m, cm, mm]}
+        take: {type: string, pattern: "\\{camera\\}"}
+        plate: {type: string, minLength: 1}
+        calibration: {type: string, minLength: 1}
+        frame_offsets:
+          type: object
+          additionalProperties: {type: integer, minimum: 0}
         up: {type: string, enum: ["+x", "-x", "+y", "-y", "+z", "-z"]}
         fps: {type: number, exclusiveMinimum: 0}
         missing_views: {type: string, enum: [error, skip]}
@@ -212,6 +237,7 @@ properties:
           properties:
             synth: {$ref: "#/$defs/synth"}
             model: {$ref: "#/$defs/model"}
+            silhouettes: {$ref: "#/$defs/silhouettes"}
             hull: {$ref: "#/$defs/hull"}
             partition: {$ref: "#/$defs/partition"}
             track: {$ref: "#/$defs/track"}
@@ -262,6 +288,23 @@ properties:
     $ref: "#/$defs/model"
     description: reference model preparation (patches, bone binding)
     default: {n_patches: 200, respect_parts: true, lloyd_iterations: 5, seed: 0}
+  silhouettes:
+    $ref: "#/$defs/silhouettes"
+    description: silhouettes of a video dataset from its takes and background plates
+    default:
+      plate_frames: 30
+      noise_floor: 2.0
+      jitter_px: 0.5
+      threshold: 8.0
+      shadow: 0.45
+      highlight: 1.4
+      min_area: 0.001
+      max_hole: 0.002
+      min_person: 0.005
+      consistency: true
+      consistency_voxel: 0.02
+      support: 0.5
+      weak: 0.5
   hull:
     $ref: "#/$defs/hull"
     description: visual hull carving

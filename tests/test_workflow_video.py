@@ -26,7 +26,8 @@ def test_a_filmed_synthetic_sequence_is_segmented_tracked_and_scored(tmp_path: P
     write_synthetic_dataset(tmp_path / "native", deep_merge(section_defaults("synth"), params))
     write_video_dataset(tmp_path / "native", tmp_path / "filmed", with_model=True)
     work = tmp_path / "work"
-    write_config(work, {"datasets": {"filmed": {"path": str(tmp_path / "filmed"), "format": "video"}}})
+    entry = {"path": str(tmp_path / "filmed"), "format": "video"}
+    write_config(work, {"datasets": {"filmed": entry}})
     run = snakemake(work)
     assert run.returncode == 0, run.stderr[-3000:]
     results = work / "results" / "filmed"
@@ -55,7 +56,8 @@ def test_utrecht_videos_give_silhouettes_that_agree_and_hulls(tmp_path: Path):
     run = snakemake(tmp_path)
     assert run.returncode == 0, run.stderr[-3000:]
     results = tmp_path / "results" / "utrecht"
-    assert sorted(p.name for p in (results / "hull").iterdir()) == [f"{f:06d}.ply" for f in range(5)]
+    hulls = sorted(p.name for p in (results / "hull").iterdir())
+    assert hulls == [f"{f:06d}.ply" for f in range(5)]
     video = {"units": "mm", "silhouettes": str(results / "silhouettes")}
     dataset = open_dataset(UTRECHT, "video", frames=(0, 4), video=video)
     for frame in dataset.frames:

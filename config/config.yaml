@@ -20,6 +20,13 @@ datasets:
   #   frames: [0, 19]
   #   overrides:          # per-dataset values of the global sections below
   #     synth: {}
+  # Camera videos with background plates and OpenCV calibrations, e.g.:
+  # utrecht:
+  #   path: ../shared/data/utrecht_4cam
+  #   format: video
+  #   units: mm             # the checkerboard was measured in millimetres
+  #   frames: [0, 99]
+  #   until: hull           # silhouettes and hulls only (a seated subject)
 
 # Defaults for synthetic datasets; each dataset's `synth:` block overrides them.
 synth:
@@ -64,6 +71,22 @@ model:
   respect_parts: true
   lloyd_iterations: 5
   seed: 0
+
+# Silhouettes of video datasets (format: video) from their takes and background plates.
+silhouettes:
+  plate_frames: 30
+  noise_floor: 2.0
+  jitter_px: 0.5
+  threshold: 8.0
+  shadow: 0.45
+  highlight: 1.4
+  min_area: 0.001
+  max_hole: 0.002
+  min_person: 0.005
+  consistency: true
+  consistency_voxel: 0.02
+  support: 0.5
+  weak: 0.5
 
 # Visual hull carving.
 hull:

@@ -33,7 +33,16 @@ def test_shipped_config_is_valid_and_spells_out_the_defaults(config):
         assert config[section] == section_defaults(section), section
 
 
-SECTIONS = ("synth", "model", "hull", "partition", "track", "register", "evaluate")
+SECTIONS = (
+    "synth",
+    "silhouettes",
+    "model",
+    "hull",
+    "partition",
+    "track",
+    "register",
+    "evaluate",
+)
 
 
 @pytest.mark.parametrize("section", SECTIONS)
@@ -58,6 +67,14 @@ def test_every_key_is_documented(section):
         (lambda c: c["datasets"].update(x={"format": "vlasic"}), "datasets.x: give exactly"),
         (lambda c: c["datasets"].update(y={"path": "a", "format": "hdf5"}), "datasets.y.format"),
         (lambda c: c["datasets"].update(z={"path": "a", "frames": [4]}), "datasets.z.frames"),
+        (lambda c: c["datasets"].update(v={"path": "a", "take": "cam/video"}), "datasets.v.take"),
+        (lambda c: c["datasets"].update(v={"path": "a", "units": "inch"}), "datasets.v.units"),
+        (lambda c: c["datasets"].update(v={"path": "a", "until": "fit"}), "datasets.v.until"),
+        (
+            lambda c: c["datasets"].update(v={"path": "a", "frame_offsets": {"cam1": -2}}),
+            "datasets.v.frame_offsets.cam1",
+        ),
+        (lambda c: c["silhouettes"].update(support=2), "silhouettes.support"),
         (
             lambda c: c["datasets"].update(m={"path": "a", "missing_views": "maybe"}),
             "datasets.m.missing_views: 'maybe' is not one of ['error', 'skip']",

@@ -37,14 +37,14 @@ def filmed(tmp_path_factory) -> tuple[Path, Path]:
     return root / "native", root / "video"
 
 
-def segment(filmed, out: Path, consistency: bool) -> list[list[float]]:
-    """IoU of every view and frame against the true masks."""
+def segment(filmed, out: Path, consistency: bool) -> np.ndarray:
+    """IoU against the true masks, ``(frames, views)``."""
     params = {**section_defaults("silhouettes"), "consistency": consistency}
     spec = {"path": str(filmed[1]), "format": "video", "video": {"silhouettes": str(out)}}
     run_background(spec, params, out / "background.npz")
     truth = open_dataset(filmed[0])
     ious = []
-    for frame in range(FRAMES):
+    for frame in truth.frames:
         run_silhouettes(spec, frame, params, out / "background.npz", out / f"{frame:06d}.json")
         row = []
         for camera in truth.cameras:
@@ -52,19 +52,32 @@ def segment(filmed, out: Path, consistency: bool) -> list[list[float]]:
             found = read_silhouette(out / camera.name / f"{frame:06d}.png")
             row.append(np.count_nonzero(true & found) / np.count_nonzero(true | found))
         ious.append(row)
-    return ious
+    return np.array(ious)
 
 
 def test_silhouettes_of_a_textured_room_with_a_shadow_match_the_truth(filmed, tmp_path: Path):
-    """Measured: IoU 0.981-0.998 per view with the agreement step, 0.949-0.997 without."""
-    agreed = np.array(segment(filmed, tmp_path / "agreed", True))
-    alone = np.array(segment(filmed, tmp_path / "alone", False))
+    """Measured: IoU 0.980-0.998 per view with the agreement step, 0.949-0.997 without;
+    the same PNGs from a second run."""
+    agreed = segment(filmed, tmp_path / "agreed", True)
+    alone = segment(filmed, tmp_path / "alone", False)
     assert agreed.min() >= 0.97, agreed
     assert agreed.mean() > alone.mean() + 0.005
     again = tmp_path / "again"
     segment(filmed, again, True)
     for png in (tmp_path / "agreed").glob("*/*.png"):
         assert png.read_bytes() == (again / png.parent.name / png.name).read_bytes()
+
+
+def test_another_body_rig_and_motion_with_camouflage(tmp_path: Path):
+    """A slim body kicking before 8 cameras at 640x480; in one view its foot crosses
+    a floor of its trousers' colour. Measured: per frame the mean IoU over views is
+    0.990-0.992 (0.975 without the agreement step), the worst view 0.965."""
+    params = {"frames": 3, "cameras": 8, "width": 640, "height": 480, "seed": 1}
+    params.update(build="slim", motion="kick")
+    write_synthetic_dataset(tmp_path / "native", deep_merge(section_defaults("synth"), params))
+    write_video_dataset(tmp_path / "native", tmp_path / "video", plate_frames=10, seed=1)
+    agreed = segment((tmp_path / "native", tmp_path / "video"), tmp_path / "out", True)
+    assert agreed.mean(axis=1).min() >= 0.97 and agreed.min() >= 0.93, agreed
 
 
 def test_a_shadow_and_a_change_of_exposure_are_background():
@@ -125,6 +138,18 @@ def test_agreement_removes_what_no_other_view_sees_and_fills_what_all_others_see
     before, _ = hull_agreement(cameras, noisy)
     after, inside = hull_agreement(cameras, agreed)
     assert before[0] < 0.97 and after.min() > before.min() and inside.min() > 0.9
-    scores[1][:] = 0.0  # nothing in the image says foreground: the hole stays
-    agreed, _ = consistent_masks(cameras, noisy, scores)
+    scores[1][:] = 0.0  # nothing in the image says foreground: a small hole is still
+    agreed, _ = consistent_masks(cameras, noisy, scores)  # filled under the hull
+    assert agreed[1][cy - 6 : cy + 6, cx - 4 : cx + 4].all()
+    agreed, _ = consistent_masks(cameras, noisy, scores, max_hole=0.0)  # not a hole then
     assert not agreed[1][cy - 6 : cy + 6, cx - 4 : cx + 4].any()
+    # A small enclosed gap that no other view fills (as between an arm and the body):
+    # a ring of foreground beside the body, its inside open.
+    x0 = int(xs.max()) + 30
+    ring = masks[1].copy()
+    ring[cy - 1 : cy + 1, x0 - 40 : x0] = True  # joined to the body by a thin bridge
+    ring[cy - 8 : cy + 8, x0 : x0 + 16] = True
+    ring[cy - 5 : cy + 5, x0 + 4 : x0 + 13] = False
+    inside = ~masks[1][cy - 5 : cy + 5, x0 + 4 : x0 + 13]
+    agreed, _ = consistent_masks(cameras, [masks[0], ring, *masks[2:]], scores)
+    assert not agreed[1][cy - 5 : cy + 5, x0 + 4 : x0 + 13][inside].any()

@@ -50,13 +50,19 @@ class BackgroundModel:
     mean : (h, w, 3) float32
         Expected colour (the plate's order of channels, 0-255).
     spread : (h, w, 3) float32
-        Colour spread per channel (noise floor and edge jitter included), 0-255 units.
+        Colour noise per channel (standard deviation over the plate, with a floor),
+        0-255 units.
+    edge : (h, w, 3) float32
+        Colour change per channel that the camera's shake causes at the plate's edges
+        (``jitter_px * |grad mean|``), 0-255 units: a bound added to what the noise
+        allows, not a spread that the threshold multiplies.
     cd_rms : (h, w) float32
         RMS chromaticity distortion over the plate, in units of ``spread``.
     """
 
     mean: np.ndarray
     spread: np.ndarray
+    edge: np.ndarray
     cd_rms: np.ndarray
 
     @property
@@ -69,13 +75,14 @@ class BackgroundModel:
         return {
             f"{prefix}.mean": self.mean,
             f"{prefix}.spread": self.spread,
+            f"{prefix}.edge": self.edge,
             f"{prefix}.cd_rms": self.cd_rms,
         }
 
     @classmethod
     def from_arrays(cls, arrays, prefix: str) -> BackgroundModel:
         """Read back what :meth:`to_arrays` wrote."""
-        keys = ("mean", "spread", "cd_rms")
+        keys = ("mean", "spread", "edge", "cd_rms")
         return cls(*(np.asarray(arrays[f"{prefix}.{k}"], dtype=np.float32) for k in keys))
 
 
@@ -84,8 +91,12 @@ def _distortions(mean: np.ndarray, spread: np.ndarray, image: np.ndarray) -> tup
     inv = 1.0 / spread
     e = mean * inv
     x = image * inv
-    alpha = np.sum(x * e, axis=2) / np.maximum(np.sum(e * e, axis=2), 1e-6)
-    cd = np.sqrt(np.sum((x - alpha[..., None] * e) ** 2, axis=2))
+    ee = np.einsum("ijk,ijk->ij", e, e)
+    xe = np.einsum("ijk,ijk->ij", x, e)
+    xx = np.einsum("ijk,ijk->ij", x, x)
+    alpha = xe / np.maximum(ee, 1e-6)
+    # |x - alpha e|^2 = |x|^2 - alpha (x . e) at the optimal alpha.
+    cd = np.sqrt(np.maximum(xx - alpha * xe, 0.0))
     return alpha, cd
 
 
@@ -116,8 +127,8 @@ def learn_background(
     std = data.std(axis=0)
     gx = cv2.Sobel(mean, cv2.CV_32F, 1, 0, ksize=3) / 8.0
     gy = cv2.Sobel(mean, cv2.CV_32F, 0, 1, ksize=3) / 8.0
-    edge = jitter_px * np.sqrt(gx * gx + gy * gy)
-    spread = np.sqrt(std * std + noise_floor**2 + edge * edge).astype(np.float32)
+    edge = (jitter_px * np.sqrt(gx * gx + gy * gy)).astype(np.float32)
+    spread = np.sqrt(std * std + noise_floor**2).astype(np.float32)
     cd2 = np.zeros(mean.shape[:2], dtype=np.float32)
     for frame in data:
         _, cd = _distortions(mean, spread, frame)
@@ -125,7 +136,7 @@ def learn_background(
     # Chromaticity distortion of pure noise is about 1 in units of the spread; a
     # plate too short to show its noise must not make a pixel hair-triggered.
     cd_rms = np.maximum(np.sqrt(cd2 / len(data)), 1.0).astype(np.float32)
-    return BackgroundModel(mean.astype(np.float32), spread, cd_rms)
+    return BackgroundModel(mean.astype(np.float32), spread, edge, cd_rms)
 
 
 def classify(
@@ -162,9 +173,11 @@ def classify(
             f"image is {image.shape[1]}x{image.shape[0]}, the background model "
             f"{model.shape[1]}x{model.shape[0]}"
         )
-    alpha, cd = _distortions(model.mean, model.spread, image.astype(np.float32))
+    # The shake's colour change at an edge is allowed on top of threshold x noise.
+    spread = model.spread + model.edge / threshold
+    alpha, cd = _distortions(model.mean, spread, image.astype(np.float32))
     # The lights' global change: most of a frame is background.
-    alpha = alpha / max(float(np.median(alpha)), 1e-6)
+    alpha = alpha / max(float(np.median(alpha[::4, ::4])), 1e-6)
     score = (cd / (threshold * model.cd_rms)).astype(np.float32)
     labels = np.full(model.shape, BACKGROUND, dtype=np.uint8)
     changed = (alpha < 1.0 - (1.0 - shadow) / 4) | (alpha > 1.0 + (highlight - 1.0) / 4)
@@ -256,6 +269,7 @@ def consistent_masks(
     voxel_size: float = 0.02,
     support: float = 0.5,
     weak: float = 0.5,
+    max_hole: float = 0.002,
 ) -> tuple[list[np.ndarray], list[Agreement]]:
     """Make each view's silhouette agree with what the others see.
 
@@ -273,6 +287,9 @@ def consistent_masks(
         A component with less than this fraction of its pixels under the hull is removed.
     weak : float
         A pixel under the hull whose score (:func:`classify`) exceeds this is filled.
+    max_hole : float
+        A hole smaller than this fraction of the image is filled where it lies under the
+        hull (a gap between an arm and the body is not: other views carve it).
 
     Returns
     -------
@@ -297,8 +314,8 @@ def consistent_masks(
         unsupported = covered < support * areas
         unsupported[0] = False
         removed = unsupported[comp]
-        leaning = score > weak
-        filled = under & ~mask & leaning
+        holes = fill_holes(mask, max_hole * mask.size) & ~mask
+        filled = under & ~mask & ((score > weak) | holes)
         out.append((mask & ~removed) | filled)
         changes.append(
             Agreement(
@@ -348,18 +365,20 @@ def segment_views(
         ``subject`` (whether a person-sized blob is in view).
     """
     agreeing = [True] * len(cameras) if agreeing is None else list(agreeing)
+    chosen = [i for i, a in enumerate(agreeing) if a]
+    agree = params["consistency"] and len(chosen) >= 3
     cleanup = {k: params[k] for k in ("min_area", "max_hole", "min_person")}
-    labels, scores, masks = [], [], []
-    for model, image in zip(models, images, strict=True):
+    scores, masks = [], []
+    for i, (model, image) in enumerate(zip(models, images, strict=True)):
         label, score = classify(
             model, image, params["threshold"], params["shadow"], params["highlight"]
         )
-        labels.append(label)
         scores.append(score)
-        masks.append(clean_mask(label == FOREGROUND, **cleanup))
+        # Views that agree fill their holes only where the others see something.
+        holes = 0.0 if agree and i in chosen else params["max_hole"]
+        masks.append(clean_mask(label == FOREGROUND, **{**cleanup, "max_hole": holes}))
     stats = [{"stray_blobs_raw": stray_blobs(m)} for m in masks]
-    chosen = [i for i, a in enumerate(agreeing) if a]
-    if params["consistency"] and len(chosen) >= 3:
+    if agree:
         agreed, changes = consistent_masks(
             [cameras[i] for i in chosen],
             [masks[i] for i in chosen],
@@ -367,9 +386,10 @@ def segment_views(
             voxel_size=params["consistency_voxel"],
             support=params["support"],
             weak=params["weak"],
+            max_hole=params["max_hole"],
         )
         for i, mask, change in zip(chosen, agreed, changes, strict=True):
-            masks[i] = clean_mask(mask, **cleanup)
+            masks[i] = clean_mask(mask, **{**cleanup, "max_hole": 0.0})
             stats[i].update(
                 removed_blobs=change.removed_blobs,
                 removed_pixels=change.removed_pixels,

@@ -56,7 +56,7 @@ def segment(filmed, out: Path, consistency: bool) -> np.ndarray:
 
 
 def test_silhouettes_of_a_textured_room_with_a_shadow_match_the_truth(filmed, tmp_path: Path):
-    """Measured: IoU 0.980-0.998 per view with the agreement step, 0.949-0.997 without;
+    """Measured: IoU 0.980-0.998 per view with the agreement step, 0.925-0.998 without;
     the same PNGs from a second run."""
     agreed = segment(filmed, tmp_path / "agreed", True)
     alone = segment(filmed, tmp_path / "alone", False)
@@ -71,13 +71,13 @@ def test_silhouettes_of_a_textured_room_with_a_shadow_match_the_truth(filmed, tm
 def test_another_body_rig_and_motion_with_camouflage(tmp_path: Path):
     """A slim body kicking before 8 cameras at 640x480; in one view its foot crosses
     a floor of its trousers' colour. Measured: per frame the mean IoU over views is
-    0.990-0.992 (0.975 without the agreement step), the worst view 0.965."""
-    params = {"frames": 3, "cameras": 8, "width": 640, "height": 480, "seed": 1}
+    0.991 (0.974-0.975 without the agreement step), the worst view 0.965 (0.902)."""
+    params = {"frames": 4, "cameras": 8, "width": 640, "height": 480, "seed": 1}
     params.update(build="slim", motion="kick")
     write_synthetic_dataset(tmp_path / "native", deep_merge(section_defaults("synth"), params))
     write_video_dataset(tmp_path / "native", tmp_path / "video", plate_frames=10, seed=1)
     agreed = segment((tmp_path / "native", tmp_path / "video"), tmp_path / "out", True)
-    assert agreed.mean(axis=1).min() >= 0.97 and agreed.min() >= 0.93, agreed
+    assert agreed.mean(axis=1).min() >= 0.98 and agreed.min() >= 0.93, agreed
 
 
 def test_a_shadow_and_a_change_of_exposure_are_background():

@@ -67,3 +67,21 @@ def test_utrecht_videos_give_silhouettes_that_agree_and_hulls(tmp_path: Path):
         record = json.loads((results / "silhouettes" / f"{frame:06d}.json").read_text())
         assert all(v["stray_blobs"] == 0 for v in record["views"].values())
     assert not (results / "fit").exists()  # until: hull
+
+
+def test_a_broken_take_stops_the_dataset_in_its_check(tmp_path: Path):
+    params = {"frames": 2, "cameras": 4, "width": 320, "height": 240, "seed": 5}
+    write_synthetic_dataset(tmp_path / "native", deep_merge(section_defaults("synth"), params))
+    write_video_dataset(tmp_path / "native", tmp_path / "filmed", plate_frames=3)
+    plate = tmp_path / "filmed" / "cam01" / "background" / "000001.png"
+    plate.write_bytes(b"not an image")
+    work = tmp_path / "work"
+    write_config(
+        work, {"datasets": {"filmed": {"path": str(tmp_path / "filmed"), "format": "video"}}}
+    )
+    run = snakemake(work)
+    assert run.returncode != 0
+    log = (work / "results" / "filmed" / "logs" / "check" / "dataset.log").read_text()
+    assert f"camera cam01: {plate}: unreadable image" in log
+    assert not (work / "results" / "filmed" / "background.npz").exists()
+    assert not (work / "results" / "filmed" / "silhouettes").exists()

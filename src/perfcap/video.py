@@ -186,7 +186,13 @@ class FrameSource:
             indices = np.unique(np.linspace(0, self.count - 1, limit).round().astype(int))
         if self._images is not None:
             for i in indices:
-                yield self._imread(self._images[i])
+                image = self._imread(self._images[i])
+                if image.shape[:2] != (self.height, self.width):
+                    raise InputError(
+                        f"{self._images[i]}: image is {image.shape[1]}x{image.shape[0]}, the "
+                        f"first is {self.width}x{self.height}"
+                    )
+                yield image
             return
         wanted = set(indices.tolist())
         capture = cv2.VideoCapture(str(self.path))
@@ -421,6 +427,15 @@ class VideoDataset(Dataset):
     def silhouette_path(self, camera: str | int, frame: int) -> Path:
         return self.silhouette_root / self.camera(camera).name / f"{frame_name(frame)}.png"
 
+    def silhouette(self, camera: str | int, frame: int) -> np.ndarray:
+        path = self.silhouette_path(camera, frame)
+        if not path.is_file():
+            raise InputError(
+                f"{path}: silhouette file not found (the silhouettes stage makes it: "
+                f"perfcap silhouettes {self.root} --format video --frame {frame})"
+            )
+        return super().silhouette(camera, frame)
+
     def has_silhouettes(self) -> bool:
         """Whether the silhouettes stage has written anything yet."""
         return self.silhouette_root.is_dir() and any(self.silhouette_root.iterdir())
@@ -444,6 +459,13 @@ class VideoDataset(Dataset):
                     f"camera {camera.name}: {plate.path}: background plate is "
                     f"{plate.width}x{plate.height}, the take is {take.width}x{take.height}"
                 )
+                continue
+            try:
+                # Plates are short: decode all of it, as the background stage will.
+                for _ in plate.frames():
+                    pass
+            except InputError as exc:
+                problems.append(f"camera {camera.name}: {exc}")
             offset = _offset(self.layout, camera.name)
             if self.frames[-1] + offset >= take.count:
                 problems.append(

@@ -133,3 +133,26 @@ def test_a_millimetre_calibration_read_as_metres_is_named(filmed, tmp_path: Path
         VideoDataset(root)
     metres = VideoDataset(root, VideoLayout(units="mm"))
     np.testing.assert_allclose(metres.cameras[0].t, video.cameras[0].t)
+
+
+def test_an_easymocap_folder_is_read_with_its_own_patterns(filmed, tmp_path: Path):
+    """EasyMocap keeps videos/<camera>/ frames and intri.yml/extri.yml at the top."""
+    from test_filestorage import write_easymocap
+
+    root = tmp_path / "mocap"
+    source = VideoDataset(filmed[1])
+    cameras = list(reversed(source.cameras))  # names listed in another order
+    for camera in cameras:
+        shutil.copytree(filmed[1] / camera.name / "video", root / "videos" / camera.name)
+        shutil.copytree(filmed[1] / camera.name / "background", root / "plates" / camera.name)
+    write_easymocap(root, cameras, matrix=False)
+    layout = VideoLayout(take="videos/{camera}", plate="plates/{camera}")
+    video = VideoDataset(root, layout)
+    assert [c.name for c in video.cameras] == [c.name for c in cameras]
+    np.testing.assert_allclose(video.camera("cam02").R, source.camera("cam02").R, atol=1e-7)
+    assert check_dataset(video, frames=[]).ok
+    shutil.rmtree(root / "videos" / "cam01")
+    with pytest.raises(
+        InputError, match=r"camera cam01: take .*videos/cam01\[.avi\|.mp4\|...\] not"
+    ):
+        VideoDataset(root, layout)

@@ -280,7 +280,11 @@ def calibration_paths(root: str | Path, layout: VideoLayout, camera: str) -> lis
 
 
 def recording_files(root: str | Path, layout: VideoLayout) -> list[Path]:
-    """Every take, plate and calibration file (what segmentation depends on), that exist."""
+    """Every take, plate and calibration (what segmentation depends on) that exists.
+
+    An image folder is listed as the folder (thousands of frames per camera would make
+    every frame's job depend on every image).
+    """
     files: list[Path] = []
     for camera in camera_names(root, layout):
         for find in (take_path, plate_path, calibration_paths):
@@ -289,9 +293,7 @@ def recording_files(root: str | Path, layout: VideoLayout) -> list[Path]:
             except InputError:
                 continue  # named by the check
             for path in found if isinstance(found, list) else [found]:
-                if path.is_dir():
-                    files += sorted(p for p in path.iterdir() if p.is_file())
-                elif path.is_file() and path not in files:
+                if path.exists() and path not in files:
                     files.append(path)
     return files
 

@@ -120,14 +120,19 @@ def recorded_files(ds, frames=()):
     return [str(f) for f in files if f.is_file()]
 
 
-def recording_input(wildcards):
-    """A video dataset's takes, plates and calibration (what its silhouettes come from)."""
-    ds = wildcards.ds
+@cache
+def recording(ds):
+    """A video dataset's takes, plates and calibration files (found once per run)."""
     try:
         files = recording_files(dataset_dir(ds), VideoLayout.from_spec(video_spec(ds)))
     except InputError as exc:
         raise WorkflowError(f"dataset {ds}: {exc}") from None
     return [str(f) for f in files]
+
+
+def recording_input(wildcards):
+    """A video dataset's takes, plates and calibration (what its silhouettes come from)."""
+    return recording(wildcards.ds)
 
 
 def dataset_input(wildcards):

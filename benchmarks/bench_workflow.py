@@ -1,74 +1,128 @@
-"""Wall time of the whole demo workflow with ``--cores 2``, overall and per frame.
+"""The workflow's own cost: a frame through Snakemake against a frame in memory.
 
-Usage: ``python benchmarks/bench_workflow.py [--frames 10] [--cameras 8] [--width 640
---height 480] [--cores 2]``. Runs Snakemake in a fresh folder on a synthetic dataset
-(the demo's settings unless changed) and prints the wall time, the seconds per frame
-including Snakemake's per-job overhead, and the seconds per job of each stage from the
-`benchmark:` files (via ``eval/summary.json``). Target: under 3 s per frame overall.
+For each sequence, a synthetic dataset (with its model) is made first, untimed; then
+
+* in process: ``perfcap.pipeline.track_sequence`` (model preparation, then hull,
+  partition and fit per frame, one process, one core), seconds per frame;
+* workflow: ``snakemake --cores 2`` up to the last frame's fit (the dataset's checks, the
+  model, every hull and the chain of track jobs, each a frame's partition and fit),
+  wall seconds per frame;
+
+and prints their ratio, with the per-job overhead of the hull and track jobs: the job's
+wall time (its ``benchmark:`` file) less the stage's own timer (its log line). Absolute
+times differ up to 3x between machines of one kind; the ratio is measured in one run.
+
+Sequences: the demo (jumping jacks, 10 frames, 8 views at 640x480) and 8 views at
+1000x1000 (``--frames``, default 30, of the kick).
+
+Usage: ``python benchmarks/bench_workflow.py [--frames 30] [--quick]``
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import re
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 
+#: The stage's own timer in each job's log.
+TIMERS = {
+    "hull": re.compile(r"hull frame \d+: .* in ([0-9.]+) s"),
+    "track": re.compile(r"frame \d+: partition ([0-9.]+) s, track ([0-9.]+) s"),
+}
+
+
+def make_dataset(root: Path, synth: dict) -> Path:
+    from perfcap.config import deep_merge, section_defaults
+    from perfcap.synth import write_synthetic_dataset
+
+    write_synthetic_dataset(root / "data", deep_merge(section_defaults("synth"), synth))
+    return root / "data"
+
+
+def in_process(path: Path) -> float:
+    """Seconds per frame of the whole sequence in one process (model included)."""
+    from perfcap.config import section_defaults
+    from perfcap.dataset import open_dataset
+    from perfcap.pipeline import track_sequence
+
+    dataset = open_dataset(path)
+    start = time.perf_counter()
+    outputs = list(
+        track_sequence(
+            dataset,
+            model_options=section_defaults("model"),
+            hull_options=section_defaults("hull"),
+            partition_options=section_defaults("partition"),
+            track_options=section_defaults("track"),
+        )
+    )
+    return (time.perf_counter() - start) / (len(outputs) + 1)
+
+
+def workflow(path: Path, work: Path, frames: int) -> tuple[float, dict[str, list[float]]]:
+    """Wall seconds per frame of Snakemake up to the last fit, and per-job overheads."""
+    config = {"datasets": {"bench": {"path": str(path)}}}
+    work.mkdir()
+    (work / "config.yaml").write_text(yaml.safe_dump(config))
+    target = f"results/bench/fit/{frames - 1:06d}.npz"
+    cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "workflow" / "Snakefile")]
+    cmd += ["-d", str(work), "--cores", "2", "--configfile", str(work / "config.yaml"), target]
+    start = time.perf_counter()
+    run = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    if run.returncode != 0:
+        sys.exit(run.stderr[-3000:])
+    overhead: dict[str, list[float]] = {}
+    results = work / "results" / "bench"
+    for stage, pattern in TIMERS.items():
+        for tsv in sorted((results / "benchmarks" / stage).glob("*.tsv")):
+            job = float(tsv.read_text().splitlines()[1].split("\t")[0])
+            match = pattern.search((results / "logs" / stage / f"{tsv.stem}.log").read_text())
+            if match:
+                own = sum(float(g) for g in match.groups())
+                overhead.setdefault(stage, []).append(job - own)
+    return wall / frames, overhead
+
+
+def measure(name: str, synth: dict) -> None:
+    with tempfile.TemporaryDirectory(prefix="bench_workflow_") as tmp:
+        root = Path(tmp)
+        path = make_dataset(root, synth)
+        memory = in_process(path)
+        flow, overhead = workflow(path, root / "work", synth["frames"])
+    print(
+        f"\n{name}: {synth['frames']} frames, {synth['cameras']} views at "
+        f"{synth['width']}x{synth['height']} ({synth['motion']})"
+    )
+    print(f"  in process (model, hull, partition, track)  {memory:6.2f} s per frame")
+    print(f"  snakemake --cores 2 to the last fit          {flow:6.2f} s per frame")
+    print(f"  workflow / in process                        {flow / memory:6.2f}")
+    for stage, values in overhead.items():
+        print(
+            f"  per-job overhead, {stage:<6} median {np.median(values):5.2f} s, "
+            f"max {np.max(values):5.2f} s over {len(values)} jobs"
+        )
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=10)
-    parser.add_argument("--cameras", type=int, default=8)
-    parser.add_argument("--width", type=int, default=640)
-    parser.add_argument("--height", type=int, default=480)
-    parser.add_argument("--cores", type=int, default=2)
-    parser.add_argument("--motion", default="jumping_jacks")
+    parser.add_argument("--frames", type=int, default=30, help="frames of the 1000x1000 run")
+    parser.add_argument("--quick", action="store_true", help="the demo only")
     args = parser.parse_args()
-    synth = {
-        "motion": args.motion,
-        "frames": args.frames,
-        "cameras": args.cameras,
-        "width": args.width,
-        "height": args.height,
-    }
-    with tempfile.TemporaryDirectory(prefix="bench_workflow_") as tmp:
-        work = Path(tmp)
-        (work / "config.yaml").write_text(yaml.safe_dump({"datasets": {"bench": {"synth": synth}}}))
-        cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "workflow" / "Snakefile")]
-        cmd += [
-            "-d",
-            str(work),
-            "--cores",
-            str(args.cores),
-            "--configfile",
-            str(work / "config.yaml"),
-        ]
-        start = time.perf_counter()
-        run = subprocess.run(cmd, capture_output=True, text=True)
-        wall = time.perf_counter() - start
-        if run.returncode != 0:
-            sys.exit(run.stderr[-3000:])
-        summary = json.loads((work / "results/bench/eval/summary.json").read_text())
-    print(
-        f"demo workflow: {args.frames} frames, {args.cameras} views, {args.width}x{args.height}, "
-        f"--cores {args.cores}"
-    )
-    print(
-        f"wall {wall:.1f} s, {wall / args.frames:.2f} s per frame (all stages, Snakemake included)"
-    )
-    print(f"{'stage':<12}{'jobs':>5}{'mean s':>9}{'max s':>8}{'total s':>9}{'max RSS MB':>12}")
-    for stage, row in summary["seconds"].items():
-        print(
-            f"{stage:<12}{row['jobs']:>5}{row['mean_s']:9.2f}{row['max_s']:8.2f}"
-            f"{row['total_s']:9.1f}{row['max_rss_mb']:12.0f}"
-        )
+    demo = {"motion": "jumping_jacks", "frames": 10, "cameras": 8, "width": 640, "height": 480}
+    measure("demo", demo)
+    if not args.quick:
+        large = {"motion": "kick", "frames": args.frames, "cameras": 8}
+        measure("large", {**large, "width": 1000, "height": 1000})
 
 
 if __name__ == "__main__":

@@ -29,7 +29,6 @@ STAGES = (
     "check_frame",
     "hull",
     "model",
-    "partition",
     "track",
     "evaluate_frame",
     "export",

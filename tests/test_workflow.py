@@ -69,7 +69,18 @@ def test_tiny_synthetic_run(tmp_path: Path):
     assert summary["metrics"]["surface_mm"]["mean"] < 2.2
     assert summary["metrics"]["overlap_pct"]["mean"] < 2.8
     assert summary["reference"]["frame"] == 0 and summary["reference"]["joint_mm"] == 0.0
-    assert set(summary["seconds"]) >= {"synth", "model", "hull", "partition", "track"}
+    # A frame's partition and fit are one job (its benchmark: "track").
+    assert set(summary["seconds"]) >= {"synth", "model", "hull", "track"}
+    assert not (tmp_path / "results" / "tiny" / "benchmarks" / "partition").exists()
+    from perfcap.model import load_model
+    from perfcap.partition import load_targets
+
+    model = load_model(tmp_path / "results" / "tiny" / "model.npz")
+    reference = load_targets(tmp_path / "results" / "tiny" / "targets" / "000000.npz")
+    np.testing.assert_array_equal(reference["points"], model.vertices)
+    np.testing.assert_array_equal(reference["part"], model.labels)
+    log = (tmp_path / "results" / "tiny" / "logs" / "track" / "000002.log").read_text()
+    assert "partition frame 2:" in log and "frame 2: partition" in log
     metrics = pd.read_csv(tmp_path / "results/tiny/eval/metrics.csv")
     assert len(metrics) == FRAMES and list(metrics.columns[:2]) == ["frame", "status"]
     bones = metrics[[c for c in metrics.columns if c.startswith("bone_")]]
@@ -291,9 +302,9 @@ def test_two_datasets_side_by_side_with_overrides(tmp_path: Path):
         assert (tmp_path / f"results/{ds}/eval/summary.json").is_file()
         assert (tmp_path / f"results/{ds}/export/skeleton.bvh").is_file()
         assert load_fit(tmp_path / f"results/{ds}/fit/000002.npz")["method"] == method
-    # cagniart2010 tracks the hull itself: no partition targets for dataset b.
+    # Every frame's job writes its partition; cagniart2010 fits the hull itself.
     assert (tmp_path / "results/a/targets/000002.npz").is_file()
-    assert not (tmp_path / "results/b/targets").exists()
+    assert (tmp_path / "results/b/targets/000002.npz").is_file()
 
 
 def test_slurm_profile_dry_run(tmp_path: Path):
@@ -320,7 +331,7 @@ def test_slurm_profile_dry_run(tmp_path: Path):
         timeout=300,
     )
     assert dry.returncode == 0, dry.stderr[-2000:]
-    assert "Group job chain" in dry.stdout + dry.stderr  # partition + track: one submission
+    assert "Group job chain" in dry.stdout + dry.stderr  # the track chain: one submission
 
 
 def test_a_dataset_without_model_is_registered_and_a_held_out_view_scored(tmp_path: Path):

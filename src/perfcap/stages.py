@@ -431,6 +431,87 @@ def run_partition(
     )
 
 
+def write_reference_targets(model: PathLike, out: PathLike) -> None:
+    """The first frame's targets: the model's own vertices, each on its part's bone.
+
+    The first frame has no partition (its fit is the model); the workflow's per-frame
+    job still writes a targets file for it, so that every frame has the same outputs.
+    """
+    from perfcap.hull import vertex_normals
+    from perfcap.model import load_model
+    from perfcap.partition import save_targets
+
+    tm = load_model(model)
+    n = tm.n_vertices
+    save_targets(
+        out,
+        {
+            "points": tm.vertices,
+            "normals": vertex_normals(tm.vertices, tm.faces),
+            "part": np.asarray(tm.labels, dtype=np.int64),
+            "prob": np.ones(n),
+            "group": np.zeros(n, dtype=np.int64),
+            "keep": np.ones(n, dtype=bool),
+        },
+    )
+
+
+def run_frame(
+    model: PathLike,
+    frame: int,
+    partition: dict,
+    track: dict,
+    out_targets: PathLike,
+    out_npz: PathLike,
+    out_ply: PathLike,
+    previous: PathLike | None = None,
+    hull: PathLike | None = None,
+    before_previous: PathLike | None = None,
+    dataset: dict | None = None,
+    register: dict | None = None,
+) -> str:
+    """Workflow job ``track``: one frame's partition and fit, in one process.
+
+    Every frame waits for the previous frame's fit, so the two stages are one job: a
+    process start and the imports are paid once per frame, not twice (the ``perfcap
+    partition`` and ``perfcap track`` commands still run them apart). The targets are
+    written first, then the fit. Parameters as :func:`run_partition` and
+    :func:`run_track`; the first frame (no ``previous``) writes the model's own vertices
+    as its targets (:func:`write_reference_targets`).
+
+    Returns
+    -------
+    str
+        The fit's status.
+    """
+    start = time.perf_counter()
+    if previous is None:
+        write_reference_targets(model, out_targets)
+    else:
+        run_partition(hull, model, previous, before_previous, frame, partition, out_targets)
+    parted = time.perf_counter()
+    status = run_track(
+        model,
+        frame,
+        track,
+        out_npz,
+        out_ply,
+        previous=previous,
+        targets=out_targets if previous is not None else None,
+        hull=hull,
+        before_previous=before_previous,
+        dataset=dataset,
+        register=register,
+    )
+    logger.info(
+        "frame %d: partition %.2f s, track %.2f s",
+        frame,
+        parted - start,
+        time.perf_counter() - parted,
+    )
+    return status
+
+
 def _fit_targets(method: str, targets: PathLike | None, hull: PathLike | None):
     from perfcap.track import partitioned_targets, unrestricted_targets
 

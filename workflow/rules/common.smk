@@ -310,29 +310,10 @@ def previous_fit(wildcards):
     return None if prev is None else fit_path(wildcards.ds, prev)
 
 
-def partition_inputs(wildcards):
-    """Hull f, the model, fit f-1 (training data) and fit f-2 (motion allowance)."""
-    ds, frame = wildcards.ds, wildcards.frame
-    prev = frame_before(ds, frame)
-    if prev is None:
-        raise WorkflowError(
-            f"dataset {ds}: frame {frame} is the first frame, whose fit is the model; "
-            "it has no partition"
-        )
-    inputs = {
-        "hull": f"results/{ds}/hull/{frame}.ply",
-        "model": f"results/{ds}/model.npz",
-        "previous": fit_path(ds, prev),
-    }
-    before = frame_before(ds, frame, 2)
-    if before is not None:
-        inputs["before_previous"] = fit_path(ds, before)
-    return inputs
-
-
 def track_inputs(wildcards):
-    """The model, and after the first frame: fit f-1, targets f (or hull f) and the
-    synthetic dataset, if any (the silhouette term reads the silhouettes)."""
+    """The model, and after the first frame: fit f-1 (the partition's training data),
+    fit f-2 (its motion allowance and the tracker's velocity), hull f and the dataset
+    (the silhouette term reads the silhouettes)."""
     ds, frame = wildcards.ds, wildcards.frame
     inputs = {"model": f"results/{ds}/model.npz"}
     prev = previous_fit(wildcards)
@@ -344,13 +325,7 @@ def track_inputs(wildcards):
     before = frame_before(ds, frame, 2)
     if before is not None:
         inputs["before_previous"] = fit_path(ds, before)
-    params = track_params(wildcards)
-    if params["method"] == "huang2013":
-        inputs["targets"] = f"results/{ds}/targets/{frame}.npz"
-    if params["method"] != "huang2013" or params["recover"]:
-        # The hull: targets of the methods without partition, and what a lost frame is
-        # registered again from.
-        inputs["hull"] = f"results/{ds}/hull/{frame}.ply"
+    inputs["hull"] = f"results/{ds}/hull/{frame}.ply"
     return inputs
 
 
@@ -387,8 +362,6 @@ def stage_benchmarks(wildcards):
         files.append(f"results/{ds}/benchmarks/register.tsv")
     files += [f"results/{ds}/benchmarks/track/{f}.tsv" for f in names]
     files += [f"results/{ds}/benchmarks/hull/{f}.tsv" for f in names[1:]]
-    if track_params(wildcards)["method"] == "huang2013":
-        files += [f"results/{ds}/benchmarks/partition/{f}.tsv" for f in names[1:]]
     if is_synthetic(ds):
         files.append(f"results/{ds}/benchmarks/synth.tsv")
     return files

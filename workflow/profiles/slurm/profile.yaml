@@ -19,19 +19,16 @@ slurm-status-command: squeue
 # dependency level: a 5-frame run took 242 s with it, 112 s with 10). With squeue, the
 # cluster's MinJobAge must be at least 3x this value.
 slurm-init-seconds-before-status-checks: 10
-# A grouped chain asks SLURM for the sum of its jobs' runtimes (9 jobs x 30 min = 4.5 h
-# for 5 frames, about a week for 175 frames, which pends forever above a partition's
-# MaxTime). A partition or track step takes seconds: keep the per-frame limits small.
+# A grouped chain asks SLURM for the sum of its jobs' runtimes (5 jobs x 30 min = 2.5 h
+# for 5 frames, days for 175 frames, which pends forever above a partition's MaxTime).
+# A frame's track job (partition + fit) takes seconds: keep the per-frame limit small.
 set-resources:
-  partition:
-    runtime: 2
   track:
     runtime: 5
-# Each frame's partition and fit depend on the previous fit, so submitting them one by
-# one pays the queue latency twice per frame. Grouping the chain submits one job per
-# dataset for partition + track (hulls and evaluations stay separate, in parallel).
+# Each frame's track job depends on the previous fit, so submitting them one by one pays
+# the queue latency per frame. Grouping the chain submits one job per dataset for every
+# frame's track job (hulls and evaluations stay separate, in parallel).
 groups:
-  - partition=chain
   - track=chain
 group-components:
   - chain=1000

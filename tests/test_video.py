@@ -109,8 +109,10 @@ def test_bad_recordings_are_named(filmed, tmp_path: Path):
     shutil.rmtree(root / "cam03" / "video")
     with pytest.raises(InputError, match=r"cam03/video.avi: unreadable video"):
         VideoDataset(root)
-    shutil.copytree(filmed[1] / "cam03" / "video", root / "cam03" / "video")
     (root / "cam03" / "video.avi").unlink()
+    with pytest.raises(InputError, match=r"camera cam03: take .*cam03/video\[.avi\|.mp4"):
+        VideoDataset(root)  # its plate is there: a camera without its take
+    shutil.copytree(filmed[1] / "cam03" / "video", root / "cam03" / "video")
     small = root / "cam02" / "background"
     for path in small.glob("*.png"):
         cv2.imwrite(str(path), cv2.resize(cv2.imread(str(path)), (160, 120)))

@@ -221,8 +221,24 @@ def _resolve(root: Path, pattern: str, camera: str, what: str) -> Path:
     return found[0]
 
 
+def _matching_names(root: Path, pattern: str) -> set[str]:
+    """The ``{camera}`` values for which ``pattern`` names a file or folder."""
+    parts = re.escape(pattern).split(re.escape("{camera}"))
+    regex = re.compile("(?P<camera>[^/]+)".join(parts) + r"(\.[A-Za-z0-9]+)?$")
+    glob = pattern.replace("{camera}", "*")
+    names = set()
+    for path in list(root.glob(glob)) + list(root.glob(glob + ".*")):
+        match = regex.match(path.relative_to(root).as_posix())
+        if match and (path.is_dir() or path.suffix.lower() in VIDEO_EXTENSIONS + IMAGE_EXTENSIONS):
+            names.add(match.group("camera"))
+    return names
+
+
 def camera_names(root: str | Path, layout: VideoLayout) -> list[str]:
     """The cameras of a ``video`` dataset, in name order (EasyMocap: its order).
+
+    Names matching the take or the plate pattern: a camera with a plate but no take is
+    a camera whose take is missing, named as such when the dataset opens.
 
     Raises
     ------
@@ -238,17 +254,11 @@ def camera_names(root: str | Path, layout: VideoLayout) -> list[str]:
         return easymocap_names(root / EASYMOCAP_FILES[0])
     if "{camera}" not in layout.take:
         raise InputError(f"take pattern {layout.take!r} has no {{camera}}")
-    parts = re.escape(layout.take).split(re.escape("{camera}"))
-    regex = re.compile("(?P<camera>[^/]+)".join(parts) + r"(\.[A-Za-z0-9]+)?$")
-    glob = layout.take.replace("{camera}", "*")
-    names = set()
-    for path in list(root.glob(glob)) + list(root.glob(glob + ".*")):
-        match = regex.match(path.relative_to(root).as_posix())
-        if match and (path.is_dir() or path.suffix.lower() in VIDEO_EXTENSIONS + IMAGE_EXTENSIONS):
-            names.add(match.group("camera"))
-    if not names:
+    takes = _matching_names(root, layout.take)
+    if not takes:
         raise InputError(f"{root}: no take matches {layout.take!r} (no camera found)")
-    return sorted(names)
+    plates = _matching_names(root, layout.plate) if "{camera}" in layout.plate else set()
+    return sorted(takes | plates)
 
 
 def take_path(root: str | Path, layout: VideoLayout, camera: str) -> Path:

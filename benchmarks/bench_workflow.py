@@ -75,7 +75,8 @@ def workflow(path: Path, work: Path, frames: int) -> tuple[float, dict[str, list
     (work / "config.yaml").write_text(yaml.safe_dump(config))
     target = f"results/bench/fit/{frames - 1:06d}.npz"
     cmd = [sys.executable, "-m", "snakemake", "-s", str(REPO / "workflow" / "Snakefile")]
-    cmd += ["-d", str(work), "--cores", "2", "--configfile", str(work / "config.yaml"), target]
+    # The target first: --configfile takes every argument after it.
+    cmd += [target, "-d", str(work), "--cores", "2", "--configfile", str(work / "config.yaml")]
     start = time.perf_counter()
     run = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - start

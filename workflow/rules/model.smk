@@ -6,6 +6,8 @@ rule model:
         unpack(model_inputs),
     output:
         "results/{ds}/model.npz",
+    # Every frame's track job waits for the model: make it before the hulls.
+    priority: 3
     params:
         dataset=dataset_spec,
         model=model_params,

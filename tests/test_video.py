@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from perfcap.check import check_dataset
-from perfcap.dataset import open_dataset
+from perfcap.dataset import VideoDataset, open_dataset
 from perfcap.errors import InputError
 from perfcap.filestorage import write_camera
 from perfcap.synth import write_synthetic_dataset
 from perfcap.synth_video import write_video_dataset
-from perfcap.video import FrameSource, VideoDataset, VideoLayout, list_video_frames
+from perfcap.video import FrameSource, VideoLayout, list_video_frames
 
 FRAMES = 3
 

@@ -4,7 +4,8 @@ A reader exposes ``name``, ``cameras``, ``frames``, ``fps``, ``up``,
 ``silhouette(camera, frame)`` (a bool mask), ``silhouette_path(camera, frame)``,
 the reference model (:meth:`model`) and ground truth when present. The native
 layout is docs/conventions.md, "Dataset layout"; :class:`VlasicDataset` reads Vlasic et al. (2008)
-folders in place.
+folders in place and :class:`VideoDataset` camera recordings (takes, plates and OpenCV
+calibrations, :mod:`perfcap.video`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,6 +23,9 @@ from perfcap.cameras import Camera, check_calibration, from_projection_matrix
 from perfcap.errors import InputError
 from perfcap.io import atomic_output, load_npz, read_json, read_mesh, write_json, write_mesh
 from perfcap.skeleton import JOINT_NAMES, N_JOINTS, PARENTS, PART_JOINTS, parts_from_weights
+
+if TYPE_CHECKING:
+    from perfcap import video
 
 FORMAT_VERSION = 1
 FORMATS = ("native", "vlasic", "video")
@@ -462,6 +467,183 @@ class VlasicDataset(Dataset):
         return self._silhouette_file(self._numbers[self.camera(camera).name], frame)
 
 
+class VideoDataset(Dataset):
+    """A ``video`` recording: takes, background plates and OpenCV calibrations.
+
+    Parameters
+    ----------
+    root : path-like
+        The dataset folder.
+    layout : perfcap.video.VideoLayout, optional
+        Where the files are (default: the default patterns).
+    silhouettes : path-like, optional
+        Where the silhouettes stage writes ``<camera>/<frame>.png`` (default:
+        ``<root>/silhouettes``).
+    frames : (first, last), optional
+        Inclusive frame range (default: every frame all takes hold).
+    fps : float, optional
+        Frame rate (default: the first take's, else 30).
+    up : str
+        World up axis (default ``+z``, a floor checkerboard's normal).
+    """
+
+    format = "video"
+
+    def __init__(
+        self,
+        root: str | Path,
+        layout=None,
+        silhouettes: str | Path | None = None,
+        frames: tuple[int, int] | None = None,
+        fps: float | None = None,
+        up: str = "+z",
+    ) -> None:
+        from perfcap import video
+
+        self.root = Path(root)
+        self.layout = layout or video.VideoLayout()
+        if up not in UP_AXES:
+            raise InputError(f"{self.root}: up must be one of {', '.join(UP_AXES)}, got {up!r}")
+        self.name = self.root.name
+        self.up = up
+        self.meta = {"name": self.name, "format": "video"}
+        self.silhouette_root = (
+            Path(silhouettes) if silhouettes is not None else self.root / "silhouettes"
+        )
+        names = video.camera_names(self.root, self.layout)
+        for camera in self.layout.frame_offsets:
+            if camera not in names:
+                raise InputError(
+                    f"frame_offsets: {self.root}: no camera named {camera!r} "
+                    f"(cameras: {', '.join(names)})"
+                )
+        self.takes = {c: video.take_path(self.root, self.layout, c) for c in names}
+        sizes = {}
+        self._sources: dict = {}
+        for camera in names:
+            source = video.FrameSource(self.takes[camera])
+            self._sources[camera] = source
+            sizes[camera] = (source.width, source.height)
+        self.cameras = self._read_cameras(sizes)
+        self._check_scale()
+        first_fps = self._sources[names[0]].fps
+        self.fps = float(fps if fps is not None else first_fps or 30.0)
+        if not (np.isfinite(self.fps) and self.fps > 0):
+            raise InputError(f"{self.root}: fps must be a positive number, got {fps!r}")
+        if frames is None:
+            # Counting frames may decode every take: only when no range is given.
+            first = 0
+            last = (
+                min(s.count - video.frame_offset(self.layout, c) for c, s in self._sources.items())
+                - 1
+            )
+        else:
+            first, last = int(frames[0]), int(frames[1])
+        if first < 0 or last < first:
+            raise InputError(f"{self.root}: frames {first}-{last} is not a frame range")
+        self.frames = list(range(first, last + 1))
+
+    def _read_cameras(self, sizes: dict[str, tuple[int, int]]) -> list:
+        from perfcap import video
+        from perfcap.filestorage import read_camera, read_easymocap
+
+        units = self.layout.units
+        files = video.calibration_paths(self.root, self.layout, next(iter(sizes)))
+        if [p.name for p in files] == list(
+            video.EASYMOCAP_FILES
+        ) and self.layout.calibration is None:
+            return read_easymocap(files[0], files[1], sizes, units)
+        cameras = []
+        for camera, (width, height) in sizes.items():
+            path = video.calibration_paths(self.root, self.layout, camera)[0]
+            cameras.append(read_camera(path, camera, width, height, units))
+        return cameras
+
+    def _check_scale(self) -> None:
+        """A capture volume kilometres wide is a calibration in other units."""
+        from perfcap import video
+
+        centres = np.array([c.centre for c in self.cameras])
+        if len(centres) < 2:
+            return
+        spread = float(np.max(np.linalg.norm(centres - centres.mean(axis=0), axis=1)))
+        if spread > video.MAX_RIG_RADIUS:
+            raise InputError(
+                f"{self.root}: the cameras lie up to {spread:.0f} m from their centre with "
+                f"units {self.layout.units!r}: is the calibration in millimetres (units: mm)?"
+            )
+
+    def source(self, camera: str) -> video.FrameSource:
+        """The take of one camera."""
+        return self._sources[self.camera(camera).name]
+
+    def plate(self, camera: str) -> video.FrameSource:
+        """The background plate of one camera."""
+        from perfcap import video
+
+        return video.FrameSource(video.plate_path(self.root, self.layout, self.camera(camera).name))
+
+    def image(self, camera: str, frame: int) -> np.ndarray:
+        """The take's image of one camera at dataset frame ``frame``, ``(h, w, 3)`` uint8 BGR."""
+        from perfcap import video
+
+        self.check_frame(frame)
+        name = self.camera(camera).name
+        return self._sources[name].read(frame + video.frame_offset(self.layout, name))
+
+    def silhouette_path(self, camera: str | int, frame: int) -> Path:
+        return self.silhouette_root / self.camera(camera).name / f"{frame_name(frame)}.png"
+
+    def silhouette(self, camera: str | int, frame: int) -> np.ndarray:
+        path = self.silhouette_path(camera, frame)
+        if not path.is_file():
+            raise InputError(
+                f"{path}: silhouette file not found (the silhouettes stage makes it: "
+                f"perfcap silhouettes {self.root} --format video --frame {frame})"
+            )
+        return super().silhouette(camera, frame)
+
+    def has_silhouettes(self) -> bool:
+        """Whether the silhouettes stage has written anything yet."""
+        return self.silhouette_root.is_dir() and any(self.silhouette_root.iterdir())
+
+    def recording_problems(self) -> list[str]:
+        """Every problem of the takes and plates (the calibration fails when opened).
+
+        Each plate must read and match its take's image size; each take must decode its
+        last requested frame.
+        """
+        from perfcap import video
+
+        problems = []
+        for camera in self.cameras:
+            take = self._sources[camera.name]
+            try:
+                plate = self.plate(camera.name)
+            except InputError as exc:
+                problems.append(str(exc))
+                continue
+            if (plate.width, plate.height) != (take.width, take.height):
+                problems.append(
+                    f"camera {camera.name}: {plate.path}: background plate is "
+                    f"{plate.width}x{plate.height}, the take is {take.width}x{take.height}"
+                )
+                continue
+            try:
+                # Plates are short: decode all of it, as the background stage will.
+                for _ in plate.frames():
+                    pass
+            except InputError as exc:
+                problems.append(f"camera {camera.name}: {exc}")
+            offset = video.frame_offset(self.layout, camera.name)
+            if self.frames[-1] + offset >= take.count:
+                problems.append(
+                    f"camera {camera.name}: {take.path}: frame {self.frames[-1]} is past the "
+                    f"take (frames 0-{take.count - offset - 1} after its offset of {offset})"
+                )
+        return problems
+
+
 def open_dataset(
     path: str | Path,
     format: str = "native",
@@ -506,7 +688,7 @@ def open_dataset(
             path, frames=frames, up="+y" if up is None else up, fps=30.0 if fps is None else fps
         )
     if format == "video":
-        from perfcap.video import VideoDataset, VideoLayout
+        from perfcap.video import VideoLayout
 
         video = video or {}
         return VideoDataset(

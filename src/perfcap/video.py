@@ -14,8 +14,9 @@ the camera's name, without an extension for videos (``{camera}/video`` finds
 take pattern, or EasyMocap's ``names``. Frame ``f`` of the dataset is frame
 ``f + frame_offsets[camera]`` of that camera's take (an unsynchronised start).
 
-Silhouettes are not part of a recording: the ``silhouettes`` stage writes them to a folder
-(``results/<ds>/silhouettes/<camera>/<frame>.png`` in the workflow) that this reader is
+The reader over these files is :class:`perfcap.dataset.VideoDataset`. Silhouettes are not
+part of a recording: the ``silhouettes`` stage writes them to a folder
+(``results/<ds>/silhouettes/<camera>/<frame>.png`` in the workflow) that the reader is
 given, and every later stage reads them as in any other layout.
 """
 
@@ -30,9 +31,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perfcap.dataset import UP_AXES, Dataset, frame_name
 from perfcap.errors import InputError
-from perfcap.filestorage import EXTENSIONS, read_camera, read_easymocap
+from perfcap.filestorage import EXTENSIONS
 
 VIDEO_EXTENSIONS = (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".webm", ".wmv")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -308,7 +308,8 @@ def recording_files(root: str | Path, layout: VideoLayout) -> list[Path]:
     return files
 
 
-def _offset(layout: VideoLayout, camera: str) -> int:
+def frame_offset(layout: VideoLayout, camera: str) -> int:
+    """Frames to skip at the start of ``camera``'s take (config ``frame_offsets``)."""
     value = layout.frame_offsets.get(camera, 0)
     if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 0:
         raise InputError(f"frame_offsets: camera {camera}: must be an integer >= 0, got {value!r}")
@@ -321,167 +322,8 @@ def list_video_frames(root: str | Path, layout: VideoLayout) -> list[int]:
     counts = []
     for camera in camera_names(root, layout):
         source = FrameSource(take_path(root, layout, camera))
-        counts.append(source.count - _offset(layout, camera))
+        counts.append(source.count - frame_offset(layout, camera))
     last = min(counts)
     if last <= 0:
         raise InputError(f"{root}: no frame is in every take after the frame offsets")
     return list(range(last))
-
-
-class VideoDataset(Dataset):
-    """A ``video`` recording: takes, background plates and OpenCV calibrations.
-
-    Parameters
-    ----------
-    root : path-like
-        The dataset folder.
-    layout : VideoLayout
-        Where the files are.
-    silhouettes : path-like, optional
-        Where the silhouettes stage writes ``<camera>/<frame>.png`` (default:
-        ``<root>/silhouettes``).
-    frames : (first, last), optional
-        Inclusive frame range (default: every frame all takes hold).
-    fps : float, optional
-        Frame rate (default: the first take's, else 30).
-    up : str
-        World up axis (default ``+z``, a floor checkerboard's normal).
-    """
-
-    format = "video"
-
-    def __init__(
-        self,
-        root: str | Path,
-        layout: VideoLayout | None = None,
-        silhouettes: str | Path | None = None,
-        frames: tuple[int, int] | None = None,
-        fps: float | None = None,
-        up: str = "+z",
-    ) -> None:
-        self.root = Path(root)
-        self.layout = layout or VideoLayout()
-        if up not in UP_AXES:
-            raise InputError(f"{self.root}: up must be one of {', '.join(UP_AXES)}, got {up!r}")
-        self.name = self.root.name
-        self.up = up
-        self.meta = {"name": self.name, "format": "video"}
-        self.silhouette_root = (
-            Path(silhouettes) if silhouettes is not None else self.root / "silhouettes"
-        )
-        names = camera_names(self.root, self.layout)
-        for camera in self.layout.frame_offsets:
-            if camera not in names:
-                raise InputError(
-                    f"frame_offsets: {self.root}: no camera named {camera!r} "
-                    f"(cameras: {', '.join(names)})"
-                )
-        self.takes = {c: take_path(self.root, self.layout, c) for c in names}
-        sizes = {}
-        self._sources: dict[str, FrameSource] = {}
-        for camera in names:
-            source = FrameSource(self.takes[camera])
-            self._sources[camera] = source
-            sizes[camera] = (source.width, source.height)
-        self.cameras = self._read_cameras(sizes)
-        self._check_scale()
-        first_fps = self._sources[names[0]].fps
-        self.fps = float(fps if fps is not None else first_fps or 30.0)
-        if not (np.isfinite(self.fps) and self.fps > 0):
-            raise InputError(f"{self.root}: fps must be a positive number, got {fps!r}")
-        if frames is None:
-            # Counting frames may decode every take: only when no range is given.
-            first = 0
-            last = min(s.count - _offset(self.layout, c) for c, s in self._sources.items()) - 1
-        else:
-            first, last = int(frames[0]), int(frames[1])
-        if first < 0 or last < first:
-            raise InputError(f"{self.root}: frames {first}-{last} is not a frame range")
-        self.frames = list(range(first, last + 1))
-
-    def _read_cameras(self, sizes: dict[str, tuple[int, int]]) -> list:
-        units = self.layout.units
-        files = calibration_paths(self.root, self.layout, next(iter(sizes)))
-        if [p.name for p in files] == list(EASYMOCAP_FILES) and self.layout.calibration is None:
-            return read_easymocap(files[0], files[1], sizes, units)
-        cameras = []
-        for camera, (width, height) in sizes.items():
-            path = calibration_paths(self.root, self.layout, camera)[0]
-            cameras.append(read_camera(path, camera, width, height, units))
-        return cameras
-
-    def _check_scale(self) -> None:
-        """A capture volume kilometres wide is a calibration in other units."""
-        centres = np.array([c.centre for c in self.cameras])
-        if len(centres) < 2:
-            return
-        spread = float(np.max(np.linalg.norm(centres - centres.mean(axis=0), axis=1)))
-        if spread > MAX_RIG_RADIUS:
-            raise InputError(
-                f"{self.root}: the cameras lie up to {spread:.0f} m from their centre with "
-                f"units {self.layout.units!r}: is the calibration in millimetres (units: mm)?"
-            )
-
-    def source(self, camera: str) -> FrameSource:
-        """The take of one camera."""
-        return self._sources[self.camera(camera).name]
-
-    def plate(self, camera: str) -> FrameSource:
-        """The background plate of one camera."""
-        return FrameSource(plate_path(self.root, self.layout, self.camera(camera).name))
-
-    def image(self, camera: str, frame: int) -> np.ndarray:
-        """The take's image of one camera at dataset frame ``frame``, ``(h, w, 3)`` uint8 BGR."""
-        self.check_frame(frame)
-        name = self.camera(camera).name
-        return self._sources[name].read(frame + _offset(self.layout, name))
-
-    def silhouette_path(self, camera: str | int, frame: int) -> Path:
-        return self.silhouette_root / self.camera(camera).name / f"{frame_name(frame)}.png"
-
-    def silhouette(self, camera: str | int, frame: int) -> np.ndarray:
-        path = self.silhouette_path(camera, frame)
-        if not path.is_file():
-            raise InputError(
-                f"{path}: silhouette file not found (the silhouettes stage makes it: "
-                f"perfcap silhouettes {self.root} --format video --frame {frame})"
-            )
-        return super().silhouette(camera, frame)
-
-    def has_silhouettes(self) -> bool:
-        """Whether the silhouettes stage has written anything yet."""
-        return self.silhouette_root.is_dir() and any(self.silhouette_root.iterdir())
-
-    def recording_problems(self) -> list[str]:
-        """Every problem of the takes and plates (the calibration fails when opened).
-
-        Each plate must read and match its take's image size; each take must decode its
-        last requested frame.
-        """
-        problems = []
-        for camera in self.cameras:
-            take = self._sources[camera.name]
-            try:
-                plate = self.plate(camera.name)
-            except InputError as exc:
-                problems.append(str(exc))
-                continue
-            if (plate.width, plate.height) != (take.width, take.height):
-                problems.append(
-                    f"camera {camera.name}: {plate.path}: background plate is "
-                    f"{plate.width}x{plate.height}, the take is {take.width}x{take.height}"
-                )
-                continue
-            try:
-                # Plates are short: decode all of it, as the background stage will.
-                for _ in plate.frames():
-                    pass
-            except InputError as exc:
-                problems.append(f"camera {camera.name}: {exc}")
-            offset = _offset(self.layout, camera.name)
-            if self.frames[-1] + offset >= take.count:
-                problems.append(
-                    f"camera {camera.name}: {take.path}: frame {self.frames[-1]} is past the "
-                    f"take (frames 0-{take.count - offset - 1} after its offset of {offset})"
-                )
-        return problems

@@ -17,7 +17,7 @@ joint error of the last 10 frames over the first 10) and the statuses.
 
 ``--suite issue`` runs the tables of the tracking issue: clean 8-view sequences,
 noisy 4-view sequences (blobs and holes) and a 100-frame drift check.
-``--suite fast`` runs fast clips (kick and jumping jacks at ``--speed`` times their pace,
+``--suite fast`` runs fast clips (boxing, kick and jumping jacks, ``--fast-motions``, at ``--speed`` times their pace,
 1.5 by default) on 8 clean and 4 noisy views and prints, per clip, the true hands' and
 feet's fastest motion (cm per frame), the mean error of the wrists and ankles apart from
 the other joints, the longest run of frames with some joint more than 10 cm off, and
@@ -187,7 +187,7 @@ def fast_table(root: Path, args, methods, overrides) -> None:
         "  status"
     )
     for views, noise, label in ((8, False, "8 clean"), (4, True, "4 noisy")):
-        for motion in ("kick", "jumping_jacks"):
+        for motion in args.fast_motions.split(","):
             size = (args.width, args.height)
             path = make_dataset(root, motion, args.frames, views, size, noise, args.bvh, args.speed)
             ds = open_dataset(path)
@@ -330,6 +330,11 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     parser.add_argument("--suite", choices=["issue", "fast"], help="run a suite of tables")
     parser.add_argument("--speed", type=float, default=1.5, help="pace of the fast clips")
+    parser.add_argument(
+        "--fast-motions",
+        default="boxing,kick,jumping_jacks",
+        help="clips of --suite fast (boxing punches at 12-16 cm per frame at 1x)",
+    )
     parser.add_argument("--sweep-patches", help="comma-separated model.n_patches values")
     parser.add_argument("--sweep-targets", help="comma-separated partition.keep_fraction values")
     parser.add_argument("--repeat", type=int, default=3, help="timed runs per frame in sweeps")

@@ -604,3 +604,23 @@ def test_cmu_sub_range_and_resampling(cmu, cmu_motion):
     full = retarget_bvh(cmu, rest, frames=(0, 480), recentre="box")
     assert np.allclose(part.local_rotations, full.local_rotations[::4], atol=1e-6)
     assert np.allclose(part.root_translation, full.root_translation[::4], atol=1e-9)
+
+
+def test_boxing_punches_are_fast_and_reach_out_from_the_guard(rest):
+    """Jab, cross and hook: each fist leaves the chin and comes back, 8-16 cm per frame at
+    30 fps, the arms near full reach at the punch; the feet stay planted."""
+    box, _ = posed(clip("boxing", rest), rest)
+    forward = body_frame(rest).forward
+    for side in ("l", "r"):
+        sh, wr = J[f"shoulder_{side}"], J[f"wrist_{side}"]
+        reach = np.linalg.norm(box[:, wr] - box[:, sh], axis=1)
+        arm = np.linalg.norm(rest[J[f"elbow_{side}"]] - rest[sh]) + np.linalg.norm(
+            rest[wr] - rest[J[f"elbow_{side}"]]
+        )
+        assert reach.min() < 0.5 * arm and reach.max() > 0.9 * arm  # guard and punch
+        ahead = (box[:, wr] - box[:, sh]) @ forward
+        assert ahead.max() > 0.8 * arm  # the straight punch goes forwards
+        steps = 100 * np.linalg.norm(np.diff(box[:, wr], axis=0), axis=1)
+        assert 8.0 < steps.max() < 16.5
+    al, ar = J["ankle_l"], J["ankle_r"]
+    assert np.abs(box[:, [al, ar]] - box[:1, [al, ar]]).max() < 1e-6

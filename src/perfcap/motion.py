@@ -811,6 +811,66 @@ def _clip_bend(body: _Body, phase: np.ndarray, cycles: float | None):
     return local, root
 
 
+#: Boxing: the arms' poses at the keyframes of one cycle (G guard, J straight punch,
+#: H hook) and the knots. Each punch goes out in 0.05 of a cycle (0.15 s), holds 0.02
+#: and comes back in 0.06: the fist moves 8-14 cm per frame at 30 frames per second.
+_BOXING_KNOTS = [0.0, 0.08, 0.13, 0.15, 0.21, 0.36, 0.41, 0.43, 0.49, 0.64, 0.69, 0.71, 0.77]
+_BOXING_POSES = {
+    "l": "GGJJGGGGGGHHG",  # a jab, then a hook
+    "r": "GGGGGGJJGGGGG",  # a cross between them
+}
+#: Hip turn about up (degrees, + turns the chest to the left) and lunge (fraction of the
+#: forward shift) at the same knots: into the cross, back for the hook.
+_BOXING_TURN = [0.0, 0.0, -8.0, -8.0, 0.0, 0.0, 25.0, 25.0, 0.0, 0.0, -20.0, -20.0, 0.0]
+_BOXING_LUNGE = [0.0, 0.0, 0.3, 0.3, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.2, 0.2, 0.0]
+
+
+def _boxing_aims(body: _Body, side: str, pose: str) -> tuple[np.ndarray, np.ndarray]:
+    """Upper-arm and forearm directions of one boxing pose, in the rest frame."""
+    out = _SIDES[side] * body.L
+    if pose == "G":  # elbow down by the ribs, fist in front of the chin
+        return -0.85 * body.U + 0.35 * body.Fw + 0.15 * out, (
+            0.75 * body.U + 0.45 * body.Fw - 0.35 * out
+        )
+    if pose == "J":  # the arm straight out at shoulder height, toward the midline
+        return body.Fw + 0.05 * body.U - 0.12 * out, body.Fw + 0.12 * body.U - 0.12 * out
+    # H: the elbow raised to the side, the forearm swung across in front
+    return 0.35 * body.Fw + 0.9 * out + 0.1 * body.U, 0.9 * body.Fw - 0.5 * out + 0.05 * body.U
+
+
+def _clip_boxing(body: _Body, phase: np.ndarray, cycles: float | None):
+    """Boxing: a left jab, a right cross and a left hook from a guard, fists at the chin.
+
+    Each punch unfolds the forearm from the guard in 0.15 s (fists at 8-14 cm per frame
+    at 30 fps); the hips turn into the cross with a short lunge forwards and back for the
+    hook, the feet stay planted and the knees stay soft.
+    """
+    n = len(phase)
+    local = _identity(n)
+    turn = np.radians(_keyframes(_BOXING_KNOTS, np.asarray(_BOXING_TURN), phase))
+    lunge = _keyframes(_BOXING_KNOTS, np.asarray(_BOXING_LUNGE), phase)
+    pelvis_rot = axis_angle_matrix(body.U, turn)
+    root = (0.10 * body.size * lunge)[:, None] * body.Fw
+    targets = _rest_ankle_targets(body, n)
+    # A fighter's stance: knees soft throughout (no profile: a constant drop).
+    root = root - _pelvis_drop(body, pelvis_rot, root, targets)[:, None] * body.U
+    local[:, _J["pelvis"]] = pelvis_rot
+    local[:, _J["neck"]] = axis_angle_matrix(body.U, -0.4 * turn)
+    for side in _SIDES:
+        _set_leg(local, body, side, pelvis_rot, root, targets[side])
+        aims = [_boxing_aims(body, side, pose) for pose in _BOXING_POSES[side]]
+        upper = _keyframes(_BOXING_KNOTS, np.array([a[0] for a in aims]), phase)
+        fore = _keyframes(_BOXING_KNOTS, np.array([a[1] for a in aims]), phase)
+        sh, el, _ = body.arm(side)
+        # The aims are in the chest's frame (the punches turn with it); a clip holds a
+        # few hundred frames, each arm's aim is solved frame by frame.
+        solved = [_arm_aim(body, side, u, f) for u, f in zip(upper, fore, strict=True)]
+        local[:, sh] = np.array([shoulder for shoulder, _ in solved])
+        flex = np.array([elbow for _, elbow in solved])
+        local[:, el] = axis_angle_matrix(body.elbow_hinge(side), flex)
+    return local, root
+
+
 @dataclass(frozen=True)
 class _ClipSpec:
     builder: _Builder
@@ -826,6 +886,7 @@ _CLIPS: dict[str, _ClipSpec] = {
     "spin": _ClipSpec(_clip_spin, 4.0),
     "arms_cross": _ClipSpec(_clip_arms_cross, 3.0),
     "bend": _ClipSpec(_clip_bend, 4.0),
+    "boxing": _ClipSpec(_clip_boxing, 3.0),
 }
 _ALIASES = {"static": "rest"}
 

@@ -17,8 +17,9 @@ joint error of the last 10 frames over the first 10) and the statuses.
 
 ``--suite issue`` runs the tables of the tracking issue: clean 8-view sequences,
 noisy 4-view sequences (blobs and holes) and a 100-frame drift check.
-``--suite fast`` runs fast clips (boxing, kick and jumping jacks, ``--fast-motions``, at ``--speed`` times their pace,
-1.5 by default) on 8 clean and 4 noisy views and prints, per clip, the true hands' and
+``--suite fast`` runs fast clips (boxing, kick and jumping jacks, ``--fast-motions``, at
+``--speed`` times their pace, 1.5 by default) on 8 clean and 4 noisy views and prints,
+per clip, the true hands' and
 feet's fastest motion (cm per frame), the mean error of the wrists and ankles apart from
 the other joints, the longest run of frames with some joint more than 10 cm off, and
 the share of the observed silhouettes that the fit leaves uncovered.

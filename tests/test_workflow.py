@@ -136,9 +136,10 @@ def planned_outputs(workdir: Path) -> set[str]:
     dry = snakemake(workdir, "-n")
     assert dry.returncode == 0, dry.stderr[-2000:]
     return {
-        line.split("output:", 1)[1].strip()
+        path.strip()
         for line in (dry.stdout + dry.stderr).splitlines()
         if line.strip().startswith("output:")
+        for path in line.split("output:", 1)[1].split(",")
     }
 
 

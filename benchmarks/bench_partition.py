@@ -3,14 +3,14 @@
 Usage: ``python benchmarks/bench_partition.py [--width 1024] [--height 768] [--frames 6]
 [--voxel 0.01] [--workdir DIR]``.
 
-For ``jumping_jacks`` and ``arms_cross`` (one cycle each at 30 fps, natural speed), seen by
-8 views (ring) and 4 views (the HumanEva corner rig), it synthesises a dataset, carves the
-visual hull of ``--frames`` frames spread over the cycle (the arms_cross ones include the
-crossing) and partitions it with every classifier. The previous fit is the ground-truth
-mesh of frame f-1 reduced to the tracking model's ~5000 vertices (the model's vertices
-are a subset of the full mesh's; they are matched at frame 0), labelled with
-``groundtruth/mesh_parts.npy``; the motion allowance of the distance criterion is the
-ground truth's per-vertex motion from f-2 to f-1.
+For ``jumping_jacks``, ``arms_cross`` and ``boxing`` (one cycle each at 30 fps, natural
+speed), seen by 8 views (ring) and 4 views (the HumanEva corner rig), it synthesises a
+dataset, carves the visual hull of ``--frames`` frames spread over the cycle (the
+arms_cross ones include the crossing) and partitions it with every classifier. The
+previous fit is the ground-truth mesh of frame f-1 reduced to the tracking model's ~5000
+vertices (the model's vertices are a subset of the full mesh's; they are matched at
+frame 0), labelled with ``groundtruth/mesh_parts.npy``; the motion allowance of the
+distance criterion is the ground truth's per-vertex motion from f-2 to f-1.
 
 A hull point's true part is the part of the nearest point of a dense sampling of frame
 f's ground-truth surface (each sample takes the part of its triangle's vertex with the
@@ -27,10 +27,12 @@ largest barycentric weight). Columns:
 
 Criteria: ``post`` = posterior only (the paper); ``post+dist`` = and the distance
 criterion with the observed motion; ``post+dist0`` = distance criterion without the
-motion term. Rows ``knn k=`` and ``knn factor=`` vary the default's neighbours and
-distance factor (with the distance criterion). Counts are summed over the frames. A
-last table times ``partition_frame``
-for a 5000-vertex fit and 10000 hull points (target: under 0.2 s with the default).
+motion term; ``post+dist+sup`` = the distance criterion except for points that some view
+sees where the previous fit explains nothing (``partition.support``, the default). Rows
+``knn k=`` and ``knn factor=`` vary the default's neighbours and distance factor (with
+the distance criterion). Counts are summed over the frames. A last table times
+``partition_frame`` for a 5000-vertex fit and 10000 hull points (target: under 0.2 s
+with the default).
 """
 
 from __future__ import annotations
@@ -50,12 +52,12 @@ from perfcap.hull import carve_hull
 from perfcap.io import read_mesh
 from perfcap.synth import write_synthetic_dataset
 
-MOTIONS = {"jumping_jacks": 39, "arms_cross": 90}
-"""Frames of one cycle at 30 fps (periods 1.3 s and 3 s)."""
+MOTIONS = {"jumping_jacks": 39, "arms_cross": 90, "boxing": 90}
+"""Frames of one cycle at 30 fps (periods 1.3 s, 3 s and 3 s)."""
 RIGS = {"8 views": ("ring", 8), "4 views": ("humaneva", 4)}
 SURFACE_SAMPLES = 300_000
 NEAR, PHANTOM = 0.01, 0.03
-CRITERIA = ("post", "post+dist", "post+dist0")
+CRITERIA = ("post", "post+dist", "post+dist0", "post+dist+sup")
 SWEEP_NEIGHBOURS = (3, 5, 10, 20, 40)
 SWEEP_FACTORS = (1.0, 1.25, 1.5, 2.0, 3.0)
 
@@ -162,6 +164,12 @@ def evaluate_sequence(path: Path, motion: str, args) -> tuple[dict, dict, dict]:
         sample.setdefault("normals", hull.normals)
         sample.setdefault("prev", prev)
         sample.setdefault("labels", labels)
+        t0 = time.perf_counter()
+        margin = pt.support_margin(pt.DEFAULTS, edge)
+        supported = pt.unexplained_support(
+            hull.vertices, ds.cameras, masks, prev, model.faces, margin
+        )
+        support_seconds = time.perf_counter() - t0
         for method in pt.METHODS:
             t0 = time.perf_counter()
             fitted = pt.train_classifier(prev, labels, method, seed=0)
@@ -169,14 +177,22 @@ def evaluate_sequence(path: Path, motion: str, args) -> tuple[dict, dict, dict]:
             t1 = time.perf_counter()
             group = pt.assign_groups(prob)
             accumulate(counts[method, "post"], part, group, truth, dist, t1 - t0)
-            for criterion, allow in (("post+dist", motion_allow), ("post+dist0", None)):
+            for criterion, allow in (
+                ("post+dist", motion_allow),
+                ("post+dist0", None),
+                ("post+dist+sup", motion_allow),
+            ):
                 t2 = time.perf_counter()
                 far, _ = pt.distance_outliers(
                     hull.vertices, fitted, pt.DEFAULTS["distance_factor"], edge, allow
                 )
+                extra = 0.0
+                if criterion == "post+dist+sup":
+                    far &= ~supported
+                    extra = support_seconds
                 g = group.copy()
                 g[far] = pt.GROUP_OUTLIER
-                seconds = t1 - t0 + time.perf_counter() - t2
+                seconds = t1 - t0 + time.perf_counter() - t2 + extra
                 # Accuracy is the classifier's, so rejected points keep their arg-max part.
                 accumulate(counts[method, criterion], part, g, truth, dist, seconds)
         # Sensitivity of the default (knn + distance) to its two parameters.

@@ -103,6 +103,7 @@ partition:
   joint: 0.5
   keep_fraction: 0.3
   distance_factor: 1.5
+  support: true
   neighbours: 10
   forest_trees: 50
   seed: 0

@@ -444,3 +444,35 @@ def test_corrupt_targets_files_are_named(tmp_path):
     with pytest.raises(InputError, match="keep"):
         pt.save_targets(tmp_path / "x.npz", {**good, "keep": np.ones_like(good["keep"])})
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_a_limb_that_moved_far_is_supported_and_the_rest_is_not():
+    """The left arm raised 80 degrees since the previous fit: its hull points lie where
+    no view's rendering of the previous fit reaches, so they are observations; the torso's,
+    covered by the previous fit in every view, are not; and a point hidden inside the
+    previous body (phantom volume's place) is not either."""
+    from scipy.spatial.transform import Rotation
+
+    from perfcap.body import load_body, pose_body
+    from perfcap.partition import unexplained_support
+    from perfcap.render import render_silhouette
+    from perfcap.skeleton import JOINT_NAMES
+    from perfcap.synth import make_rig
+
+    body = load_body("average", "full")
+    rest = np.tile(np.eye(3), (15, 1, 1))
+    before, _ = pose_body(body, rest, np.zeros(3))
+    raised = rest.copy()
+    raised[JOINT_NAMES.index("shoulder_l")] = Rotation.from_euler("y", -80, True).as_matrix()
+    after, _ = pose_body(body, raised, np.zeros(3))
+    cameras = make_rig("ring", 8, 3.5, [1.0, 2.2], 640, 480, after)
+    masks = [render_silhouette(c, after, body.faces) for c in cameras]
+    moved = np.linalg.norm(after - before, axis=1)
+    inside = before[np.argmin(np.linalg.norm(before - before.mean(axis=0), axis=1))]
+    points = np.vstack([after, inside])
+    support = unexplained_support(points, cameras, masks, before, body.faces, margin=0.02)
+    assert support[:-1][moved > 0.15].mean() > 0.9
+    assert support[:-1][moved < 0.005].mean() < 0.02
+    assert not support[-1]
+    none = unexplained_support(points, cameras, [None] * 8, before, body.faces, margin=0.02)
+    assert not none.any()

@@ -91,7 +91,8 @@ DEFAULTS: dict[str, Any] = {
     "neighbours": 10,
     "forest_trees": 50,
 }
-"""Default options of :func:`partition_frame` (the ``partition`` config section)."""
+"""Default options of :func:`partition_frame` (the ``partition`` config section, whose
+``support`` key says whether the stages compute :func:`unexplained_support`)."""
 
 GROUP_BONE, GROUP_JOINT, GROUP_OUTLIER = 0, 1, 2
 """Values of the ``group`` array."""
@@ -397,12 +398,27 @@ def observed_motion(prev_vertices: np.ndarray, prev2_vertices: np.ndarray) -> np
 
 
 def frame_options(params: dict, motion: np.ndarray | None) -> dict:
-    """Partition options for a frame whose observed motion is ``motion``.
+    """:func:`partition_frame` options for a frame whose observed motion is ``motion``.
 
     Without one (the first tracked frame: no fit f-2, so the motion since the reference
     is unknown) no distance can be called implausible, and the distance criterion is off.
+    The config's ``support`` switch is the caller's (:func:`support_margin`).
     """
-    return dict(params) if motion is not None else {**params, "distance_factor": None}
+    options = {k: v for k, v in params.items() if k != "support"}
+    return options if motion is not None else {**options, "distance_factor": None}
+
+
+def support_margin(params: dict, mean_edge: float) -> float | None:
+    """The growth of :func:`unexplained_support`, metres, or None when it is off.
+
+    Off with ``support: false`` or without a distance criterion (nothing to exempt).
+    The margin is what the criterion allows without motion: ``distance_factor`` mean
+    edges.
+    """
+    factor = params.get("distance_factor", DEFAULTS["distance_factor"])
+    if not params.get("support", True) or not factor:
+        return None
+    return float(factor) * float(mean_edge)
 
 
 def distance_outliers(
@@ -448,6 +464,65 @@ def distance_outliers(
     return distance > float(distance_factor) * float(mean_edge) + allowance, distance
 
 
+def unexplained_support(
+    points: np.ndarray,
+    cameras,
+    masks,
+    prev_vertices: np.ndarray,
+    prev_faces: np.ndarray,
+    margin: float,
+) -> np.ndarray:
+    """Hull points that some view sees where the previous fit explains nothing.
+
+    Phantom volume hides behind real parts: in every view it projects onto foreground
+    that the body (the previous fit, if tracking holds) already covers. A limb that moved
+    far since the last frame shows up in at least one view as foreground nothing covers.
+    So a point projecting, in some view, inside the silhouette but outside the previous
+    fit's rendering (grown by ``margin``, the distance any part may move unremarked) is a
+    true observation, whatever its distance to the previous fit.
+
+    Parameters
+    ----------
+    points : (n, 3) float, metres
+    cameras : sequence of Camera
+    masks : sequence of (h, w) bool or None
+        The frame's silhouettes (None: a missing view, which supports nothing).
+    prev_vertices : (V, 3) float, metres
+    prev_faces : (F, 3) int
+    margin : float, metres
+        Growth of the previous fit's rendering, turned into pixels per view at the
+        fit's median depth.
+
+    Returns
+    -------
+    (n,) bool
+    """
+    import cv2
+
+    from perfcap.render import render_silhouette
+
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    support = np.zeros(len(points), dtype=bool)
+    for camera, mask in zip(cameras, masks, strict=True):
+        if mask is None or not len(points):
+            continue
+        rendered = render_silhouette(camera, prev_vertices, prev_faces)
+        _, depth = camera.project(prev_vertices)
+        grow = int(np.ceil(camera.K[0, 0] * margin / max(float(np.median(depth)), 1e-6)))
+        if grow > 0:
+            disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))
+            rendered = cv2.dilate(rendered.astype(np.uint8), disc).astype(bool)
+        unexplained = mask & ~rendered
+        pixels, depth = camera.project(points)
+        u = np.round(pixels[:, 0]).astype(np.int64)
+        v = np.round(pixels[:, 1]).astype(np.int64)
+        inside = (depth > 0) & (u >= 0) & (v >= 0) & (u < mask.shape[1]) & (v < mask.shape[0])
+        hit = np.zeros(len(points), dtype=bool)
+        hit[inside] = unexplained[v[inside], u[inside]]
+        support |= hit
+    return support
+
+
 def empty_targets() -> dict[str, np.ndarray]:
     """Targets of a frame without hull points (valid, zero rows)."""
     return {
@@ -477,6 +552,7 @@ def partition_frame(
     forest_trees: int = DEFAULTS["forest_trees"],
     frame: int = 0,
     seed: int = 0,
+    supported: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Partition the hull points of one frame into parts and groups.
 
@@ -512,6 +588,9 @@ def partition_frame(
         Frame number (non-negative); with ``seed`` it fixes the subsampling.
     seed : int
         Seed (non-negative).
+    supported : (n,) bool, optional
+        Points that some view sees where the previous fit explains nothing
+        (:func:`unexplained_support`): never distance outliers (a limb that moved far).
 
     Returns
     -------
@@ -537,6 +616,8 @@ def partition_frame(
     if distance_factor:
         edge = estimate_mean_edge(fitted.tree.data) if mean_edge is None else float(mean_edge)
         far, _ = distance_outliers(points, fitted, distance_factor, edge, motion)
+        if supported is not None:
+            far &= ~np.asarray(supported, dtype=bool)
         group[far] = GROUP_OUTLIER
         part[far] = NO_PART
     rng = np.random.default_rng([int(seed), int(frame)])

@@ -61,7 +61,13 @@ def track_sequence(
     from perfcap import track as tr
     from perfcap.hull import carve_hull
     from perfcap.model import model_from_dataset
-    from perfcap.partition import frame_options, observed_motion, partition_frame
+    from perfcap.partition import (
+        frame_options,
+        observed_motion,
+        partition_frame,
+        support_margin,
+        unexplained_support,
+    )
     from perfcap.recovery import recover_if_lost
     from perfcap.silhouette import distance_fields
     from perfcap.stages import frame_masks, track_articulated
@@ -82,6 +88,12 @@ def track_sequence(
         t1 = time.perf_counter()
         if opts.method == "huang2013":
             motion = observed_motion(previous[-1], previous[-2]) if len(previous) > 1 else None
+            margin = support_margin(partition_options or {}, model.mean_edge)
+            supported = None
+            if margin is not None and motion is not None:
+                supported = unexplained_support(
+                    hull.vertices, dataset.cameras, masks, previous[-1], model.faces, margin
+                )
             targets = partition_frame(
                 hull.vertices,
                 hull.normals,
@@ -90,6 +102,7 @@ def track_sequence(
                 mean_edge=model.mean_edge,
                 motion=motion,
                 frame=frame,
+                supported=supported,
                 **frame_options(partition_options or {}, motion),
             )
             tg = tr.partitioned_targets(targets)

@@ -377,6 +377,7 @@ def run_partition(
     frame: int,
     params: dict,
     out: PathLike,
+    dataset: dict | None = None,
 ) -> None:
     """Stage ``partition``: classify one frame's hull points by body part.
 
@@ -396,11 +397,21 @@ def run_partition(
         The ``partition`` section.
     out : path-like
         ``targets/<frame>.npz``.
+    dataset : dict, optional
+        Dataset spec: with it, hull points that some view sees where the previous fit
+        explains nothing are never distance outliers (``partition.support``).
     """
     from perfcap.fit import load_fit
     from perfcap.hull import read_hull
     from perfcap.model import load_model
-    from perfcap.partition import frame_options, observed_motion, partition_frame, save_targets
+    from perfcap.partition import (
+        frame_options,
+        observed_motion,
+        partition_frame,
+        save_targets,
+        support_margin,
+        unexplained_support,
+    )
 
     tm = load_model(model)
     prev = load_fit(previous, tm.n_vertices)["vertices"]
@@ -408,6 +419,12 @@ def run_partition(
     if before_previous is not None:
         motion = observed_motion(prev, load_fit(before_previous, tm.n_vertices)["vertices"])
     h = read_hull(hull)
+    supported = None
+    margin = support_margin(params, tm.mean_edge)
+    if dataset is not None and margin is not None and motion is not None:
+        ds = open_spec(dataset)
+        masks = frame_masks(ds, frame)
+        supported = unexplained_support(h.vertices, ds.cameras, masks, prev, tm.faces, margin)
     targets = partition_frame(
         h.vertices,
         h.normals,
@@ -416,6 +433,7 @@ def run_partition(
         mean_edge=tm.mean_edge,
         motion=motion,
         frame=frame,
+        supported=supported,
         **frame_options(params, motion),
     )
     save_targets(out, targets)
@@ -488,7 +506,9 @@ def run_frame(
     if previous is None:
         write_reference_targets(model, out_targets)
     else:
-        run_partition(hull, model, previous, before_previous, frame, partition, out_targets)
+        run_partition(
+            hull, model, previous, before_previous, frame, partition, out_targets, dataset
+        )
     parted = time.perf_counter()
     status = run_track(
         model,

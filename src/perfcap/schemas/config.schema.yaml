@@ -71,6 +71,7 @@ $defs:
       joint: {type: number, minimum: 0, maximum: 1}
       keep_fraction: {type: number, exclusiveMinimum: 0, maximum: 1}
       distance_factor: {type: [number, "null"], minimum: 0}
+      support: {type: boolean}
       neighbours: {type: integer, minimum: 1}
       forest_trees: {type: integer, minimum: 1}
       seed: {type: integer, minimum: 0}
@@ -318,6 +319,7 @@ properties:
       joint: 0.5
       keep_fraction: 0.3
       distance_factor: 1.5
+      support: true
       neighbours: 10
       forest_trees: 50
       seed: 0

@@ -476,3 +476,28 @@ def test_a_limb_that_moved_far_is_supported_and_the_rest_is_not():
     assert not support[-1]
     none = unexplained_support(points, cameras, [None] * 8, before, body.faces, margin=0.02)
     assert not none.any()
+
+
+def test_supported_points_are_kept_unless_most_of_the_hull_is_unexplained():
+    """A few far points some view supports stay (a punch); when most are supported the
+    subject jumped, and the distance criterion keeps rejecting them (recovery's cue)."""
+    from perfcap.partition import GROUP_OUTLIER, SUPPORT_LIMIT, partition_frame
+
+    rng = np.random.default_rng(0)
+    prev = rng.normal(0.0, 0.1, (400, 3))
+    labels = np.where(prev[:, 0] > 0, 0, 3)
+    near = prev[:300] + rng.normal(0.0, 0.002, (300, 3))
+    far = prev[:40] + [0.4, 0.0, 0.0]
+    points = np.vstack([near, far])
+    normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    some = np.zeros(len(points), dtype=bool)
+    some[300:] = True  # the far 40 of 340: under the limit
+    options = {"mean_edge": 0.01, "motion": 0.0, "frame": 1}
+    kept = partition_frame(points, normals, prev, labels, supported=some, **options)
+    assert not np.any(kept["group"][300:] == GROUP_OUTLIER)
+    plain = partition_frame(points, normals, prev, labels, **options)
+    assert np.all(plain["group"][300:] == GROUP_OUTLIER)
+    most = np.ones(len(points), dtype=bool)
+    assert most.mean() > SUPPORT_LIMIT
+    jumped = partition_frame(points, normals, prev, labels, supported=most, **options)
+    assert np.all(jumped["group"][300:] == GROUP_OUTLIER)

@@ -94,6 +94,13 @@ DEFAULTS: dict[str, Any] = {
 """Default options of :func:`partition_frame` (the ``partition`` config section, whose
 ``support`` key says whether the stages compute :func:`unexplained_support`)."""
 
+SUPPORT_LIMIT = 0.5
+"""Largest share of a frame's hull points that :func:`unexplained_support` may exempt
+from the distance criterion. A limb that moved is a small share (a punching forearm
+under 10 %); when most of the hull lies where the previous fit explains nothing, the
+subject jumped or the track is lost: the points stay outliers, so that the tracker
+reports it and the frame is registered again (``track.recover``)."""
+
 GROUP_BONE, GROUP_JOINT, GROUP_OUTLIER = 0, 1, 2
 """Values of the ``group`` array."""
 
@@ -590,7 +597,8 @@ def partition_frame(
         Seed (non-negative).
     supported : (n,) bool, optional
         Points that some view sees where the previous fit explains nothing
-        (:func:`unexplained_support`): never distance outliers (a limb that moved far).
+        (:func:`unexplained_support`): never distance outliers (a limb that moved far),
+        unless they are more than :data:`SUPPORT_LIMIT` of the points.
 
     Returns
     -------
@@ -616,7 +624,7 @@ def partition_frame(
     if distance_factor:
         edge = estimate_mean_edge(fitted.tree.data) if mean_edge is None else float(mean_edge)
         far, _ = distance_outliers(points, fitted, distance_factor, edge, motion)
-        if supported is not None:
+        if supported is not None and np.mean(supported) <= SUPPORT_LIMIT:
             far &= ~np.asarray(supported, dtype=bool)
         group[far] = GROUP_OUTLIER
         part[far] = NO_PART

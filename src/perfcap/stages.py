@@ -98,6 +98,12 @@ def frame_masks(dataset: Dataset, frame: int) -> list[np.ndarray | None]:
     return masks
 
 
+def frame_views(spec: dict, frame: int) -> tuple[Dataset, list[np.ndarray | None]]:
+    """The fitting views of a frame: the dataset opened from ``spec`` and its masks."""
+    dataset = open_spec(spec)
+    return dataset, frame_masks(dataset, frame)
+
+
 def views_used(dataset: Dataset, masks: Sequence) -> list[str]:
     """Names of the views whose silhouette a frame has (``masks`` from :func:`frame_masks`)."""
     return [cam.name for cam, mask in zip(dataset.cameras, masks, strict=True) if mask is not None]
@@ -378,6 +384,7 @@ def run_partition(
     params: dict,
     out: PathLike,
     dataset: dict | None = None,
+    views: tuple | None = None,
 ) -> None:
     """Stage ``partition``: classify one frame's hull points by body part.
 
@@ -400,6 +407,8 @@ def run_partition(
     dataset : dict, optional
         Dataset spec: with it, hull points that some view sees where the previous fit
         explains nothing are never distance outliers (``partition.support``).
+    views : (Dataset, masks), optional
+        :func:`frame_views` of ``dataset`` if already read.
     """
     from perfcap.fit import load_fit
     from perfcap.hull import read_hull
@@ -422,8 +431,7 @@ def run_partition(
     supported = None
     margin = support_margin(params, tm.mean_edge)
     if dataset is not None and margin is not None and motion is not None:
-        ds = open_spec(dataset)
-        masks = frame_masks(ds, frame)
+        ds, masks = views if views is not None else frame_views(dataset, frame)
         supported = unexplained_support(h.vertices, ds.cameras, masks, prev, tm.faces, margin)
     targets = partition_frame(
         h.vertices,
@@ -503,11 +511,13 @@ def run_frame(
         The fit's status.
     """
     start = time.perf_counter()
+    # Both stages read the frame's silhouettes: once.
+    views = frame_views(dataset, frame) if dataset is not None and previous is not None else None
     if previous is None:
         write_reference_targets(model, out_targets)
     else:
         run_partition(
-            hull, model, previous, before_previous, frame, partition, out_targets, dataset
+            hull, model, previous, before_previous, frame, partition, out_targets, dataset, views
         )
     parted = time.perf_counter()
     status = run_track(
@@ -522,6 +532,7 @@ def run_frame(
         before_previous=before_previous,
         dataset=dataset,
         register=register,
+        views=views,
     )
     logger.info(
         "frame %d: partition %.2f s, track %.2f s",
@@ -607,6 +618,7 @@ def run_track(
     before_previous: PathLike | None = None,
     dataset: dict | None = None,
     register: dict | None = None,
+    views: tuple | None = None,
 ) -> str:
     """Stage ``track``: fit one frame from the previous fit; the first frame is the model.
 
@@ -634,6 +646,8 @@ def run_track(
     register : dict, optional
         The ``register`` section, for the recovery of a lost frame (``track.recover``,
         which also needs ``hull`` and ``dataset``).
+    views : (Dataset, masks), optional
+        :func:`frame_views` of ``dataset`` if already read.
 
     Returns
     -------
@@ -668,8 +682,9 @@ def run_track(
     if len(prev["patch_t"]) != Np:
         raise InputError(f"{previous}: has {len(prev['patch_t'])} patches, the model {Np}")
     tg = _fit_targets(opts.method, targets, hull)
-    ds = open_spec(dataset) if dataset is not None else None
-    masks = frame_masks(ds, frame) if ds is not None else None
+    if views is None and dataset is not None:
+        views = frame_views(dataset, frame)
+    ds, masks = views if views is not None else (None, None)
     fields = None
     if ds is not None and (opts.recover or (opts.method == "huang2013" and opts.lambda_s > 0)):
         from perfcap.silhouette import distance_fields

@@ -17,11 +17,14 @@ from perfcap.render import (
     apply_noise,
     boundary_noise,
     distortion_valid_radius,
+    face_planes,
+    front_faces,
     occluder_box,
     overlap_error,
     rasterise_triangles,
     render_silhouette,
     render_silhouettes,
+    winding,
 )
 
 WIDTH, HEIGHT = 320, 240
@@ -164,6 +167,41 @@ def test_rasteriser_matches_brute_force_and_has_no_cracks():
     ring = np.vstack([ring, ring[:1]])
     fan = np.stack([np.broadcast_to(centre, (len(ring) - 1, 2)), ring[:-1], ring[1:]], axis=1)
     assert rasterise_triangles(fan, height, width).all()
+
+
+def test_winding_tells_closed_outward_inward_and_open_meshes(icosphere):
+    v, f = icosphere.vertices, icosphere.faces
+    assert winding(v, f) == 1
+    assert winding(v, f[:, ::-1]) == -1
+    assert winding(v, f[1:]) == 0  # a hole
+    mixed = f.copy()
+    mixed[0] = mixed[0, ::-1]  # one triangle wound the other way
+    assert winding(v, mixed) == 0
+
+
+def test_front_faces_draw_the_same_silhouette_as_all_faces():
+    """A closed, non-convex surface (the built-in body, arms and legs overlapping in
+    views from the side) renders the same from its camera-facing triangles alone."""
+    from perfcap.body import load_body
+
+    track = load_body("average", "track")
+    vertices, faces = track.vertices, track.faces
+    sign = winding(vertices, faces)
+    assert sign == 1
+    centre = vertices.mean(axis=0)
+    for angle in np.linspace(0.0, 2 * np.pi, 5, endpoint=False):
+        eye = centre + 3.0 * np.array([np.sin(angle), 0.2, np.cos(angle)])
+        forward = (centre - eye) / np.linalg.norm(centre - eye)
+        right = np.cross(forward, [0.0, 1.0, 0.0])
+        right /= np.linalg.norm(right)
+        R = np.stack([right, np.cross(forward, right), forward])
+        camera = Camera("c", WIDTH, HEIGHT, make_camera().K, R, -R @ eye)
+        front = front_faces(camera, face_planes(vertices, faces), sign)
+        assert 0.3 < front.mean() < 0.7
+        full = render_silhouette(camera, vertices, faces)
+        assert full.sum() > 2000
+        assert np.array_equal(render_silhouette(camera, vertices, faces[front]), full)
+        assert np.array_equal(render_silhouette(camera, vertices, faces[::-1][front[::-1]]), full)
 
 
 def test_mesh_behind_camera_renders_empty(icosphere):

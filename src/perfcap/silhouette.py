@@ -328,6 +328,7 @@ def uncovered_pairs(
     normals: np.ndarray,
     faces: np.ndarray,
     gate_px: float = 50.0,
+    sign: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Observed contour pixels the rendered model leaves uncovered, each paired with the
     nearest model vertex on the rendered outline (a rim vertex within a pixel of the
@@ -344,6 +345,9 @@ def uncovered_pairs(
         The model's triangles, for its rendering.
     gate_px : float
         Pairs farther apart are dropped (a foreground blob far from the subject).
+    sign : int
+        :func:`perfcap.render.winding` of the mesh: when it is closed (+1 or -1), only
+        the triangles facing each camera are drawn (the same silhouette, half the work).
 
     Returns
     -------
@@ -353,16 +357,17 @@ def uncovered_pairs(
     target : (m, 2) float
         The uncovered contour pixel ``(u, v)``.
     """
-    import cv2
     from scipy.spatial import cKDTree
 
-    from perfcap.render import render_silhouette
+    from perfcap.render import face_planes, front_faces, render_silhouette
 
+    planes = face_planes(positions, faces) if sign else None
     out = ([], [], [])
     for k, (camera, contour) in enumerate(zip(cameras, contours, strict=True)):
         if len(contour) == 0:
             continue
-        rendered = render_silhouette(camera, positions, faces)
+        drawn = faces[front_faces(camera, planes, sign)] if sign else faces
+        rendered = render_silhouette(camera, positions, drawn)
         ci = contour.astype(np.intp)
         uncovered = contour[~rendered[ci[:, 1], ci[:, 0]]]
         if len(uncovered) == 0:
@@ -374,12 +379,14 @@ def uncovered_pairs(
         rim, pixels = rim[ok], pixels[ok]
         if len(rim) == 0:
             continue
-        # The outline: a band of a pixel either side of the rendering's boundary.
-        kernel = np.ones((3, 3), np.uint8)
-        r8 = rendered.astype(np.uint8)
-        band = cv2.dilate(r8, kernel) > cv2.erode(r8, kernel)
+        # On the outline: within a pixel of the rendering's boundary, i.e. its 3x3
+        # neighbourhood holds both drawn and undrawn pixels (read at the rim only).
         pi = np.rint(pixels).astype(np.intp)
-        on_outline = band[pi[:, 1], pi[:, 0]]
+        du, dv = np.meshgrid(np.arange(-1, 2), np.arange(-1, 2))
+        nu = np.clip(pi[:, 0, None] + du.ravel(), 0, camera.width - 1)
+        nv = np.clip(pi[:, 1, None] + dv.ravel(), 0, camera.height - 1)
+        window = rendered[nv, nu]
+        on_outline = window.any(axis=1) & ~window.all(axis=1)
         rim, pixels = rim[on_outline], pixels[on_outline]
         if len(rim) == 0:
             continue

@@ -382,6 +382,13 @@ class PatchModel:
     part_adjacency : (15, 15) bool
         Parts that touch (indexed by joint).
     mean_edge : float, metres
+    rest_edges : (E,) float, metres
+        Reference lengths of :data:`SKELETON_EDGES`.
+    rest_joints : (15, 3) float, metres
+    faces : (F, 3) int
+        The model's triangles (for renderings).
+    winding : int
+        :func:`perfcap.render.winding` of the faces (0: not closed).
     """
 
     vertices: np.ndarray
@@ -404,6 +411,7 @@ class PatchModel:
     rest_edges: np.ndarray = field(default_factory=lambda: np.zeros(len(SKELETON_EDGES)))
     rest_joints: np.ndarray = field(default_factory=lambda: np.zeros((N_JOINTS, 3)))
     faces: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.int64))
+    winding: int = 0
 
     @property
     def n_patches(self) -> int:
@@ -502,6 +510,7 @@ def patch_model(model) -> PatchModel:
     PatchModel
     """
     from perfcap.hull import vertex_normals
+    from perfcap.render import winding
 
     adjacency = model.patch_adjacency.tocoo()
     upper = adjacency.row < adjacency.col
@@ -535,6 +544,7 @@ def patch_model(model) -> PatchModel:
         faces=np.asarray(model.faces, dtype=np.int64),
         rest_edges=skeleton_edge_lengths(np.asarray(model.joints, dtype=np.float64)),
         rest_joints=np.asarray(model.joints, dtype=np.float64),
+        winding=winding(model.vertices, model.faces),
     )
 
 
@@ -1508,7 +1518,7 @@ def _with_uncovered(pm, fields, predictions, silhouette, opts, pairs):
     if pairs is None:
         sizes = [max(np.ptp(c[:, 0]), np.ptp(c[:, 1])) if len(c) else 0.0 for c in contours]
         gate = UNCOVERED_GATE * float(np.median(sizes))
-        pairs = uncovered_pairs(cameras, contours, *predictions, pm.faces, gate)
+        pairs = uncovered_pairs(cameras, contours, *predictions, pm.faces, gate, pm.winding)
     v2, s2, m2, w2 = paired_residuals(cameras, *pairs, predictions[0], opts.silhouette_px)
     n_contour = sum(len(c) for c in contours)
     if len(v2) == 0 or rim_weight <= 0:

@@ -118,6 +118,7 @@ track:
   tangential_weight: 0.1
   max_iterations: 30
   convergence: 0.07
+  plateau: 0.003
   sigma_init: 4.0
   sigma_min: 0.3
   sigma_decay: 0.0

@@ -165,6 +165,11 @@ class TrackOptions:
         EM iterations per frame.
     convergence : float
         Stop when no patch centre moves more than this fraction of the mean edge.
+    plateau : float
+        Also stop when the total energy fell by less than this fraction over the last
+        :data:`PLATEAU_WINDOW` iterations (after the stiff start): a few patches can
+        chatter by a tenth of an edge per iteration at an unchanged energy, and would
+        otherwise run the frame to ``max_iterations``. 0 turns it off.
     sigma_init : float
         Initial sigma of the E-step, in mean edges.
     sigma_min : float
@@ -225,6 +230,7 @@ class TrackOptions:
     tangential_weight: float = 0.1
     max_iterations: int = 30
     convergence: float = 0.07
+    plateau: float = 0.003
     sigma_init: float = 4.0
     sigma_min: float = 0.3
     sigma_decay: float = 0.0
@@ -273,6 +279,8 @@ class TrackOptions:
             "damping",
             "velocity",
             "lambda_s",
+            "lambda_u",
+            "plateau",
         ):
             if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise InputError(f"track.{name}: must be finite and >= 0")
@@ -1091,14 +1099,22 @@ def anchor_residual(
     rotation of their rest offsets onto the current ones: zero whenever the part's joints
     form the reference shape, whatever its rigid motion (``|r|`` is invariant).
 
+    Parameters
+    ----------
+    joints : (..., 15, 3) float, metres
+        One skeleton or a stack of them.
+    rest_joints : (15, 3) float, metres
+    part : int
+    children : (k,) int
+
     Returns
     -------
-    (3,) float, metres
+    (..., 3) float, metres
     """
-    kids, rest_kids = joints[children], rest_joints[children]
-    m, m0 = kids.mean(axis=0), rest_kids.mean(axis=0)
-    R = kabsch(rest_kids - m0, kids - m)
-    return (joints[part] - m) - R @ (rest_joints[part] - m0)
+    kids, rest_kids = joints[..., children, :], rest_joints[children]
+    m, m0 = kids.mean(axis=-2), rest_kids.mean(axis=0)
+    R = kabsch(rest_kids - m0, kids - m[..., None, :])
+    return (joints[..., part, :] - m) - np.einsum("...ab,b->...a", R, rest_joints[part] - m0)
 
 
 def anchor_jacobian(
@@ -1106,8 +1122,8 @@ def anchor_jacobian(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`anchor_residual`, its Jacobian by central differences and the joints it uses.
 
-    The rotation depends on the children, so the Jacobian is taken numerically (12
-    Kabsch solves of 3 points: negligible next to the rest of the step).
+    The rotation depends on the children, so the Jacobian is taken numerically: the
+    ``6 k`` displaced skeletons are solved as one stack of 3-point Kabsch problems.
 
     Returns
     -------
@@ -1120,17 +1136,12 @@ def anchor_jacobian(
     members = np.concatenate([[part], children])
     r = anchor_residual(joints, rest_joints, part, children)
     h = 1e-6
-    J = np.empty((3, 3 * len(members)))
-    for i, joint in enumerate(members):
-        for a in range(3):
-            plus, minus = joints.copy(), joints.copy()
-            plus[joint, a] += h
-            minus[joint, a] -= h
-            J[:, 3 * i + a] = (
-                anchor_residual(plus, rest_joints, part, children)
-                - anchor_residual(minus, rest_joints, part, children)
-            ) / (2 * h)
-    return r, J, members
+    n = 3 * len(members)
+    steps = np.zeros((n, N_JOINTS, 3))
+    steps[np.arange(n), np.repeat(members, 3), np.tile(np.arange(3), len(members))] = h
+    plus = anchor_residual(joints + steps, rest_joints, part, children)
+    minus = anchor_residual(joints - steps, rest_joints, part, children)
+    return r, ((plus - minus) / (2 * h)).T, members
 
 
 def normal_equations(
@@ -1425,6 +1436,7 @@ def fit_frame(
     sigma = opts.sigma_init * e
     iterations = 0
     pairs = None  # the uncovered-contour term's pairs, found every UNCOVERED_EVERY iterations
+    soft: list[float] = []  # total energies of the iterations after the stiff start
     for it in range(opts.max_iterations):
         t0 = time.perf_counter()
         stiff = max(opts.stiffness_start * opts.stiffness_decay**it, 1.0)
@@ -1471,6 +1483,12 @@ def fit_frame(
             break
         if stiff <= 1.0 and np.abs(state.t - previous_t).max() < opts.convergence * e:
             break
+        if stiff <= 1.0:
+            soft.append(energy["total"])
+        if opts.plateau > 0 and len(soft) > PLATEAU_WINDOW:
+            window = soft[-PLATEAU_WINDOW - 1 :]
+            if window[0] - min(window[1:]) < opts.plateau * abs(window[0]):
+                break
     if iterations == 0:
         return _result(pm, init.without_prior(), history, 0, start, "no-targets", timings)
     if not bone_term:
@@ -1480,6 +1498,10 @@ def fit_frame(
     status = "ok" if is_plausible(init, state, opts) and not exploded else "diverged"
     state.prior = init.without_prior() if status == "ok" else None
     return _result(pm, state, history, iterations, start, status, timings)
+
+
+#: Iterations over which :attr:`TrackOptions.plateau` compares the energy.
+PLATEAU_WINDOW = 3
 
 
 #: The uncovered-contour term pairs contour pixels up to this fraction of the median

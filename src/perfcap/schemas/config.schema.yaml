@@ -87,6 +87,7 @@ $defs:
       tangential_weight: {type: number, minimum: 0, maximum: 1}
       max_iterations: {type: integer, minimum: 1}
       convergence: {type: number, exclusiveMinimum: 0}
+      plateau: {type: number, minimum: 0, maximum: 1}
       sigma_init: {type: number, exclusiveMinimum: 0}
       sigma_min: {type: number, exclusiveMinimum: 0}
       outlier_weight: {type: number, minimum: 0}
@@ -335,6 +336,7 @@ properties:
       tangential_weight: 0.1
       max_iterations: 30
       convergence: 0.07
+      plateau: 0.003
       sigma_init: 4.0
       sigma_min: 0.3
       sigma_decay: 0.0

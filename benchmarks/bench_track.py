@@ -19,10 +19,12 @@ joint error of the last 10 frames over the first 10) and the statuses.
 noisy 4-view sequences (blobs and holes) and a 100-frame drift check.
 ``--suite fast`` runs fast clips (boxing, kick and jumping jacks, ``--fast-motions``, at
 ``--speed`` times their pace, 1.5 by default) on 8 clean and 4 noisy views and prints,
-per clip, the true hands' and
-feet's fastest motion (cm per frame), the mean error of the wrists and ankles apart from
-the other joints, the longest run of frames with some joint more than 10 cm off, and
-the share of the observed silhouettes that the fit leaves uncovered.
+per clip, the true hands' and feet's fastest motion (cm per frame), the mean error of
+the wrists and ankles apart from the other joints, the longest run of frames with some
+joint more than 10 cm off, the share of the observed silhouettes that the fit leaves
+uncovered, the median and the mean seconds per frame of the track stage (the mean
+carries the frames whose lost limb was searched for, ``track.recover_limbs``) and the
+statuses (``limb-recovered``: frames fitted again from a limb found again).
 ``--sweep-patches`` and ``--sweep-targets`` (``partition.keep_fraction`` values) time
 the track stage against the number of patches and of targets.
 
@@ -130,6 +132,7 @@ def evaluate_sequence(ds, method: str, overrides: dict, overlap: bool = True) ->
         "bone_sd": max(sd.values()),
         "bone_part": max(sd, key=sd.get),
         "secs": float(np.median(rows["secs"])),
+        "secs_mean": float(np.mean(rows["secs"])),
         "parts": np.median(np.array(rows["parts"]), axis=0),
         "iters": float(np.mean(rows["iters"])),
         "drift": float(jerr[-10:].mean() / jerr[:10].mean()) if len(jerr) >= 20 else float("nan"),
@@ -185,7 +188,7 @@ def fast_table(root: Path, args, methods, overrides) -> None:
     print(
         f"{'motion':<14}{'views':<10}{'method':<14}{'peak cm/f':>10}{'wrist+ankle mm':>15}"
         f"{'other mm':>9}{'run >10cm':>10}{'uncovered %':>12}{'overlap %':>10}{'s/frame':>8}"
-        "  status"
+        f"{'mean s':>8}  status"
     )
     for views, noise, label in ((8, False, "8 clean"), (4, True, "4 noisy")):
         for motion in args.fast_motions.split(","):
@@ -198,7 +201,7 @@ def fast_table(root: Path, args, methods, overrides) -> None:
                     f"{motion:<14}{label:<10}{method:<14}{peak_speed(ds):10.1f}"
                     f"{1000 * m['extremities']:15.1f}{1000 * m['others']:9.1f}"
                     f"{m['longest_off']:10d}{m['uncovered']:12.2f}{m['overlap']:10.2f}"
-                    f"{m['secs']:8.3f}  {m['status']}",
+                    f"{m['secs']:8.3f}{m['secs_mean']:8.3f}  {m['status']}",
                     flush=True,
                 )
 

@@ -134,6 +134,7 @@ track:
   energy_jump: 10.0
   retry: true
   recover: true
+  recover_limbs: true
   lambda_s: 30.0
   lambda_u: 0.0
   silhouette_px: 2.0

@@ -69,7 +69,7 @@ def test_a_sudden_40_cm_jump_is_registered_again_and_tracking_goes_on(jump):
     assert status == "reregistered"
     assert error < 3.5
     assert all(found[f][0] == "ok" and found[f][1] < 5.5 for f in found if f != JUMP_FRAME)
-    lost = errors(ds, track_sequence(ds, track_options={"recover": False}))
+    lost = errors(ds, track_sequence(ds, track_options={"recover": False, "recover_limbs": False}))
     # Without recovery the fit stays behind (measured 184-197 mm, status ok).
     assert all(lost[f][1] > 100.0 for f in lost if f >= JUMP_FRAME)
 
@@ -120,3 +120,149 @@ def _sphere(radius: float):
 
     mesh = trimesh.creation.icosphere(subdivisions=3, radius=radius)
     return np.asarray(mesh.vertices), np.asarray(mesh.faces)
+
+
+# --- a lost limb -------------------------------------------------------------------------
+
+
+def test_reach_directions_put_the_end_joint_on_the_line_to_the_target():
+    from perfcap.recovery import SWIVELS, reach_directions
+
+    root, target = np.array([0.1, 0.2, 1.4]), np.array([0.6, -0.1, 1.2])
+    lengths = (0.3, 0.25)
+    ends = np.array([0.5, 0.4, 0.9])  # the last beyond reach: clipped
+    upper, lower = reach_directions(root, lengths, target, ends)
+    assert upper.shape == lower.shape == (3 * SWIVELS, 3)
+    np.testing.assert_allclose(np.linalg.norm(upper, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(lower, axis=1), 1.0, atol=1e-12)
+    end = root + lengths[0] * upper + lengths[1] * lower
+    axis = (target - root) / np.linalg.norm(target - root)
+    along = (end - root) @ axis
+    expected = np.repeat(np.minimum(ends, 0.999 * sum(lengths)), SWIVELS)
+    np.testing.assert_allclose(along, expected, atol=1e-9)
+    off = np.linalg.norm((end - root) - along[:, None] * axis, axis=1)
+    np.testing.assert_allclose(off, 0.0, atol=1e-9)
+    # The middle joints of one distance lie on a circle about the axis, evenly spread.
+    middle = root + lengths[0] * upper[:SWIVELS]
+    radial = (middle - root) - ((middle - root) @ axis)[:, None] * axis
+    radius = np.linalg.norm(radial, axis=1)
+    np.testing.assert_allclose(radius, radius[0], rtol=1e-9)
+    cos = np.sum(radial[0] * radial[1]) / radius[0] ** 2
+    assert np.isclose(cos, np.cos(2 * np.pi / SWIVELS))
+
+
+def test_moved_limb_moves_only_what_is_skinned_to_the_moved_bones():
+    from perfcap.motion import axis_angle_matrix
+    from perfcap.recovery import moved_limb
+    from perfcap.skeleton import JOINT_NAMES, PARENTS
+
+    rng = np.random.default_rng(3)
+    joints = rng.normal(size=(15, 3))
+    elbow, child = JOINT_NAMES.index("elbow_l"), JOINT_NAMES.index("wrist_l")
+    vertices = rng.normal(size=(50, 3))
+    weights = np.zeros((50, 15))
+    weights[:25, 0] = 1.0  # pelvis only
+    weights[25:, elbow] = 0.5  # half on the elbow, half on its child
+    weights[25:, child] = 0.5
+    eye = np.tile(np.eye(3), (15, 1, 1))
+    same, same_joints = moved_limb(weights, vertices, joints, (joints, eye), (joints, eye))
+    np.testing.assert_allclose(same, vertices, atol=1e-12)
+    np.testing.assert_allclose(same_joints, joints, atol=1e-12)
+    turn = axis_angle_matrix(np.array([0.0, 0.0, 1.0]), 0.7)
+    glob = eye.copy()
+    glob[elbow] = turn
+    after = joints.copy()
+    after[child] = joints[elbow] + turn @ (joints[child] - joints[elbow])
+    moved, new_joints = moved_limb(weights, vertices, joints, (joints, eye), (after, glob))
+    np.testing.assert_allclose(moved[:25], vertices[:25], atol=1e-12)
+    # Half turned about the elbow, half carried along by the child's (unturned) move.
+    by_elbow = joints[elbow] + (vertices[25:] - joints[elbow]) @ turn.T
+    by_child = vertices[25:] + (after[child] - joints[child])
+    np.testing.assert_allclose(moved[25:], 0.5 * by_elbow + 0.5 * by_child, atol=1e-12)
+    assert PARENTS[child] == elbow
+    np.testing.assert_allclose(new_joints[child], after[child], atol=1e-12)
+    untouched = [j for j in range(15) if PARENTS[j] != elbow]
+    np.testing.assert_allclose(new_joints[untouched], joints[untouched], atol=1e-12)
+
+
+def test_unexplained_patches_are_the_hull_surface_the_fit_leaves_uncovered():
+    from perfcap.hull import HullResult
+    from perfcap.recovery import unexplained_patches
+    from perfcap.synth import make_rig
+
+    v, f = _sphere(0.15)
+    volume = np.array([[-1.0, -1.0, 0.0], [1.0, 1.0, 2.0]])
+    cams = make_rig("ring", 4, 4.0, [1.0], 320, 240, volume)
+    body, arm = v + [0.0, 0.0, 1.0], v + [0.8, 0.0, 1.0]  # apart in every view
+    both = np.vstack([body, arm])
+    faces = np.vstack([f, f + len(v)])
+    masks = [render_silhouette(c, both, faces) for c in cams]
+    normals = np.vstack([v, v]) / 0.15
+    hull = HullResult(both, faces, normals, (), (), False, 0.01, volume)
+    patches, areas = unexplained_patches(hull, cams, masks, body, f, 0.02)
+    # One patch, on the uncovered sphere only; its rim vertices in the views that see the
+    # spheres apart fall on the silhouette's edge there and are hidden in the others.
+    assert len(patches) == 1
+    assert patches[0].min() >= len(v) and len(patches[0]) > 0.9 * len(v)
+    a, b, c = (v[f[:, i]] for i in range(3))
+    sphere_area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum()
+    assert 0.9 * sphere_area < areas[0] <= sphere_area
+    # The fit covering both explains everything.
+    assert unexplained_patches(hull, cams, masks, both, faces, 0.02)[0] == []
+
+
+def test_a_lost_forearm_is_found_again(jump, monkeypatch):
+    """The fit of frame 2 is given with its left forearm folded up by 100 degrees (as a
+    punch outrunning the tracker leaves it): the limb search finds the hanging arm in
+    the silhouettes and the frame is fitted again from there."""
+    from perfcap.model import model_from_dataset
+    from perfcap.motion import axis_angle_matrix
+    from perfcap.recovery import moved_limb, skinning_weights
+    from perfcap.skeleton import JOINT_NAMES, PARENTS
+
+    ds = open_dataset(jump)
+    model = model_from_dataset(ds)
+    weights = skinning_weights(model)
+    elbow, wrist = JOINT_NAMES.index("elbow_l"), JOINT_NAMES.index("wrist_l")
+    assert PARENTS[wrist] == elbow
+    real = tr.track_frame
+    calls = []
+
+    def fold_on_second(pm, targets, init, opts, fields=None):
+        result = real(pm, targets, init, opts, fields)
+        calls.append(1)
+        if len(calls) != 2:  # frame 2
+            return result
+        joints = result.state.joints
+        forearm = joints[wrist] - joints[elbow]
+        turn = axis_angle_matrix(np.cross(forearm, [0.0, 1.0, 0.0]), np.deg2rad(100.0))
+        glob = np.tile(np.eye(3), (15, 1, 1))
+        glob[elbow] = turn
+        after = joints.copy()
+        after[wrist] = joints[elbow] + turn @ forearm
+        vertices, new_joints = moved_limb(
+            weights,
+            result.vertices,
+            joints,
+            (joints, np.tile(np.eye(3), (15, 1, 1))),
+            (after, glob),
+        )
+        from perfcap.fit import patch_transforms
+
+        R, t = patch_transforms(model.vertices, vertices, model.vertex_patch, model.patch_centres)
+        state = tr.TrackState(R, t, new_joints, prior=result.state.prior)
+        return tr.FitResult(state, vertices, result.energy, result.iterations, 0.0, "ok")
+
+    truth = ds.groundtruth_joints()[1]
+    monkeypatch.setattr(tr, "track_frame", fold_on_second)
+    folded = list(track_sequence(ds, frames=[0, 1, 2], track_options={"recover_limbs": False}))
+    wrist_off = 1000 * np.linalg.norm(folded[-1].fit.state.joints[wrist] - truth[2][wrist])
+    assert folded[-1].fit.status == "ok" and wrist_off > 200.0
+    calls.clear()
+    found = list(track_sequence(ds, frames=[0, 1, 2]))
+    fit = found[-1].fit
+    wrist_err = 1000 * np.linalg.norm(fit.state.joints[wrist] - truth[2][wrist])
+    # Measured: folded 363 mm off; found again, the wrist 2.4 mm and the joints 2.5 mm.
+    assert fit.status == "limb-recovered"
+    assert wrist_err < 7.0
+    assert 1000 * joint_error(fit.state.joints, truth[2]) < 6.0

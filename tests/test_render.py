@@ -9,6 +9,7 @@ import trimesh
 
 from perfcap.cameras import Camera
 from perfcap.errors import InputError
+from perfcap.hull import winding
 from perfcap.render import (
     NoiseConfig,
     add_blobs,
@@ -24,7 +25,6 @@ from perfcap.render import (
     rasterise_triangles,
     render_silhouette,
     render_silhouettes,
-    winding,
 )
 
 WIDTH, HEIGHT = 320, 240

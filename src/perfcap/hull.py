@@ -1319,6 +1319,35 @@ def mesh_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
+def winding(vertices: np.ndarray, faces: np.ndarray) -> int:
+    """Orientation of a closed triangle mesh: +1 wound outward, -1 inward, 0 not closed.
+
+    A mesh is closed when every edge is shared by exactly two triangles, in opposite
+    directions; its orientation is the sign of its signed volume.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float, metres
+    faces : (F, 3) int
+
+    Returns
+    -------
+    int
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) == 0:
+        return 0
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    n = int(faces.max()) + 1
+    forward = np.unique(directed[:, 0] * n + directed[:, 1])
+    backward = np.unique(directed[:, 1] * n + directed[:, 0])
+    # Closed and consistently wound: each directed edge once, and its reverse present.
+    if len(forward) != len(directed) or not np.array_equal(forward, backward):
+        return 0
+    return int(np.sign(mesh_volume(vertices, faces)))
+
+
 # ---------------------------------------------------------------------------------------
 # Files
 # ---------------------------------------------------------------------------------------

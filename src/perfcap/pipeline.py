@@ -68,7 +68,7 @@ def track_sequence(
         support_margin,
         unexplained_support,
     )
-    from perfcap.recovery import recover_if_lost
+    from perfcap.recovery import recover_if_lost, recover_limbs
     from perfcap.silhouette import distance_fields
     from perfcap.stages import frame_masks, track_articulated
 
@@ -128,6 +128,20 @@ def track_sequence(
                     fields,
                     frame,
                     state.joints,
+                )
+            if opts.recover_limbs:
+                fit = recover_limbs(
+                    model,
+                    pm,
+                    fit,
+                    tg,
+                    hull,
+                    dataset.cameras,
+                    masks,
+                    dataset.up,
+                    opts,
+                    frame,
+                    fields if use else None,
                 )
         t3 = time.perf_counter()
         state = fit.state

@@ -116,6 +116,29 @@ def skinning_weights(model) -> np.ndarray:
     return weights
 
 
+def observe_frame(hull, cameras: Sequence, masks: Sequence, up: str, frame: int, options):
+    """:func:`perfcap.register.observe` of a frame's hull and views.
+
+    Raises
+    ------
+    InputError
+        The frame cannot be registered.
+    """
+    from perfcap.register import observe
+
+    return observe(
+        list(cameras),
+        list(masks),
+        hull.vertices,
+        hull.faces,
+        hull.normals,
+        up,
+        hull.voxel_size,
+        frame,
+        options.seed,
+    )
+
+
 def recover_frame(
     model,
     hull,
@@ -158,23 +181,12 @@ def recover_frame(
         RegisterOptions,
         canonical_subject,
         moved_onto,
-        observe,
         register_pose,
     )
 
     start = time.perf_counter()
     options = options or RegisterOptions()
-    obs = observe(
-        list(cameras),
-        list(masks),
-        hull.vertices,
-        hull.faces,
-        hull.normals,
-        up,
-        hull.voxel_size,
-        frame,
-        options.seed,
-    )
+    obs = observe_frame(hull, cameras, masks, up, frame, options)
     subject, _, _ = canonical_subject(
         model.vertices, model.faces, skinning_weights(model), model.joints
     )
@@ -234,3 +246,406 @@ def recover_if_lost(
     result.seconds += rec.seconds
     logger.info("track frame %d: re-registered (overlap %.2f%%)", frame, rec.overlap)
     return result
+
+
+# --- a lost limb -------------------------------------------------------------------------
+
+#: Margin, in mean model edges, by which the fit's rendering is grown before foreground
+#: it leaves uncovered counts as unexplained (silhouette noise and a slightly thin fit
+#: stay within it).
+LIMB_MARGIN = 2.0
+
+#: Unexplained hull patches smaller than this share of the model's surface area are
+#: left to the tracker (a forearm with its hand is about 2.5 % of a body's surface).
+LIMB_AREA = 0.005
+
+#: A limb is searched for when an unexplained patch lies within this multiple of the
+#: limb's length (its two bones) from its root joint.
+LIMB_REACH = 1.25
+
+#: Limbs searched per unexplained patch, the nearest first (:func:`limbs_in_reach`). All
+#: four: a hook ends nearer the other shoulder, and with the two nearest only, boxing on 4
+#: noisy views lost a wrist for 4 frames (wrist and ankle error 10.1 -> 16.7 mm).
+LIMB_CANDIDATES = 4
+
+#: Resolution of the limb search's images: one mean model edge spans this many pixels
+#: (twice the registration's: a forearm must be told from its neighbourhood).
+LIMB_PX_PER_EDGE = 2.0
+
+
+def unexplained_patches(
+    hull, cameras: Sequence, masks: Sequence, vertices: np.ndarray, faces: np.ndarray, margin: float
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """Connected patches of hull surface that some view sees where the fit explains nothing.
+
+    Parameters
+    ----------
+    hull : perfcap.hull.HullResult
+    cameras, masks : sequences
+        The frame's views and silhouettes (None for a missing view).
+    vertices : (V, 3) float, metres
+        The fitted surface.
+    faces : (F, 3) int
+    margin : float, metres
+        Growth of the fit's rendering (:func:`perfcap.partition.unexplained_support`).
+
+    Returns
+    -------
+    patches : list of (n_i,) int
+        Hull vertex indices of each patch, largest area first.
+    areas : (len(patches),) float, square metres
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from perfcap.partition import unexplained_support
+
+    n = len(hull.vertices)
+    if n == 0 or len(hull.faces) == 0:
+        return [], np.zeros(0)
+    supported = unexplained_support(hull.vertices, cameras, masks, vertices, faces, margin)
+    if not supported.any():
+        return [], np.zeros(0)
+    hf = np.asarray(hull.faces, dtype=np.int64)
+    a, b, c = (hull.vertices[hf[:, i]] for i in range(3))
+    face_area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    vertex_area = np.bincount(hf.ravel(), np.repeat(face_area / 3.0, 3), minlength=n)
+    edges = np.concatenate([hf[:, [0, 1]], hf[:, [1, 2]], hf[:, [2, 0]]])
+    edges = edges[supported[edges[:, 0]] & supported[edges[:, 1]]]
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    index = np.flatnonzero(supported)
+    areas = np.bincount(label[index], vertex_area[index])
+    order = [k for k in np.argsort(-areas, kind="stable") if areas[k] > 0]
+    return [index[label[index] == k] for k in order], areas[order]
+
+
+def limbs_in_reach(joints: np.ndarray, rest_joints: np.ndarray, points: np.ndarray) -> list:
+    """The limb chains (:data:`perfcap.register.subject.LIMBS`) that may have lost ``points``.
+
+    A chain qualifies when its root joint lies within :data:`LIMB_REACH` limb lengths (its
+    two bones) of some of the points; of those, the :data:`LIMB_CANDIDATES` nearest in
+    limb lengths are returned, nearest first.
+    """
+    from perfcap.register.subject import LIMBS
+    from perfcap.skeleton import JOINT_NAMES
+
+    J = {name: k for k, name in enumerate(JOINT_NAMES)}
+    found = []
+    for chain in LIMBS:
+        a, b, c = (J[n] for n in chain)
+        length = np.linalg.norm(rest_joints[b] - rest_joints[a]) + np.linalg.norm(
+            rest_joints[c] - rest_joints[b]
+        )
+        near = float(np.min(np.linalg.norm(points - joints[a], axis=1))) / length
+        if near <= LIMB_REACH:
+            found.append((near, chain))
+    found.sort(key=lambda item: item[0])
+    return [chain for _, chain in found[:LIMB_CANDIDATES]]
+
+
+#: Swivels of the elbow (knee) about the root-to-target axis tried by
+#: :func:`reach_directions`.
+SWIVELS = 12
+
+
+def reach_directions(
+    root: np.ndarray, lengths: tuple[float, float], target: np.ndarray, ends: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bone directions of a two-bone limb whose end joint lies on the way to ``target``.
+
+    The end joint is put at each distance of ``ends`` from the root along the root ->
+    target line (clipped to what the limb can reach), and the middle joint at
+    :data:`SWIVELS` positions on the circle of two-bone solutions about that line.
+
+    Parameters
+    ----------
+    root : (3,) float, metres
+    lengths : (upper, lower) float, metres
+    target : (3,) float, metres
+    ends : (m,) float, metres
+        Distances of the end joint from the root.
+
+    Returns
+    -------
+    upper, lower : (m * SWIVELS, 3) float
+        Unit directions of the two bones.
+    """
+    l1, l2 = lengths
+    axis = target - root
+    axis = axis / max(float(np.linalg.norm(axis)), 1e-12)
+    helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    angles = 2 * np.pi * np.arange(SWIVELS) / SWIVELS
+    ring = np.cos(angles)[:, None] * e1 + np.sin(angles)[:, None] * e2  # (S, 3)
+    d = np.clip(np.asarray(ends, dtype=np.float64), abs(l1 - l2) + 1e-3, 0.999 * (l1 + l2))
+    # Middle joint: distance a along the axis and h off it (law of cosines).
+    a = (l1**2 - l2**2 + d**2) / (2 * d)
+    h = np.sqrt(np.maximum(l1**2 - a**2, 0.0))
+    middle = root + a[:, None, None] * axis + h[:, None, None] * ring[None]  # (m, S, 3)
+    end = root + d[:, None, None] * axis
+    upper = (middle - root) / l1
+    lower = end - middle
+    lower /= np.linalg.norm(lower, axis=-1, keepdims=True)
+    return upper.reshape(-1, 3), lower.reshape(-1, 3)
+
+
+def reach_trial(subject, state, views: list, chain: tuple[str, str, str], points: np.ndarray):
+    """The pose with one limb reaching into unexplained hull points, best of
+    :func:`reach_directions` against the silhouettes.
+
+    The target is the point at the 95th percentile of distance from the limb's root (the
+    far end of a punch or kick, a stray spike aside); the end joint is tried at the
+    target and up to one hand (foot) length short of it, the hand's length being how far
+    the vertices skinned mostly to the end joint reach from it.
+
+    Parameters
+    ----------
+    subject : perfcap.register.subject.Subject
+    state : perfcap.articulated.ArticulatedState
+    views : list of perfcap.register.search.SearchView
+    chain : (joint, middle, end) names
+    points : (n, 3) float, metres
+
+    Returns
+    -------
+    perfcap.articulated.ArticulatedState
+    """
+    from perfcap.body import forward_kinematics
+    from perfcap.register.search import LimbSearch, limb_poses
+    from perfcap.register.subject import set_direction
+    from perfcap.skeleton import JOINT_NAMES
+
+    a, b, c = (JOINT_NAMES.index(n) for n in chain)
+    rest = subject.joints
+    joints, _ = forward_kinematics(rest, state.local_rotations, state.root_translation)
+    distance = np.linalg.norm(points - joints[a], axis=1)
+    target = points[np.argsort(distance)[int(0.95 * (len(points) - 1))]]
+    own = np.argmax(subject.weights, axis=1) == c
+    hand = float(np.max(np.linalg.norm(subject.vertices[own] - rest[c], axis=1), initial=0.0))
+    lengths = (float(np.linalg.norm(rest[b] - rest[a])), float(np.linalg.norm(rest[c] - rest[b])))
+    ends = np.linalg.norm(target - joints[a]) - hand * np.array([0.0, 0.5, 1.0])
+    upper, lower = reach_directions(joints[a], lengths, target, ends)
+    glob, limb = limb_poses(subject, state, chain, upper, lower, None)
+    k = int(np.argmin(LimbSearch(subject, state, views, chain).scores(glob, limb)))
+    trial = set_direction(state, rest, a, b, upper[k])
+    return set_direction(trial, rest, b, c, lower[k])
+
+
+def moved_limb(
+    weights: np.ndarray,
+    vertices: np.ndarray,
+    joints: np.ndarray,
+    before: tuple[np.ndarray, np.ndarray],
+    after: tuple[np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    """A tracked surface and skeleton with the bones moved from one pose to another.
+
+    Every bone's change of pose, ``x -> G'_j G_j^T (x - p_j) + p'_j``, is blended by the
+    skinning weights and applied to the tracked surface (its shape, fitted by the
+    tracker, is kept); a joint moves with its parent's bone.
+
+    Parameters
+    ----------
+    weights : (V, 15) float
+    vertices : (V, 3) float, metres
+    joints : (15, 3) float, metres
+        The tracked skeleton.
+    before, after : ((15, 3), (15, 3, 3)) float
+        Joint positions and global rotations of the two poses.
+
+    Returns
+    -------
+    vertices : (V, 3) float, metres
+    joints : (15, 3) float, metres
+    """
+    from perfcap.skeleton import PARENTS
+
+    p0, G0 = before
+    p1, G1 = after
+    rel = G1 @ np.transpose(G0, (0, 2, 1))  # (15, 3, 3)
+    moved = np.einsum("jab,vjb->vja", rel, vertices[:, None, :] - p0[None]) + p1[None]
+    out = np.einsum("vj,vja->va", weights, moved) / np.maximum(weights.sum(axis=1), 1e-12)[:, None]
+    new_joints = joints.copy()
+    for j in range(1, len(joints)):
+        k = PARENTS[j]
+        new_joints[j] = rel[k] @ (joints[j] - p0[k]) + p1[k]
+    return out, new_joints
+
+
+def mean_overlap(cameras: Sequence, masks: Sequence, vertices: np.ndarray, faces: np.ndarray):
+    """Mean silhouette overlap error (percent) of a surface over the views with a mask."""
+    from perfcap.render import overlap_error, render_silhouette
+
+    errors = [
+        overlap_error(render_silhouette(c, vertices, faces), m)
+        for c, m in zip(cameras, masks, strict=True)
+        if m is not None
+    ]
+    return float(np.nanmean(errors)) if errors else float("nan")
+
+
+#: A limb re-fit replaces the tracker's fit only when it lowers the mean overlap error
+#: by at least this much (percentage points).
+LIMB_GAIN = 0.2
+
+
+def surface_area(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Area of a triangle mesh, square metres."""
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    return float(0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
+
+
+def recover_limbs(
+    model,
+    pm,
+    result,
+    targets,
+    hull,
+    cameras: Sequence,
+    masks: Sequence,
+    up: str,
+    opts,
+    frame: int,
+    silhouettes: Sequence | None = None,
+    options=None,
+):
+    """The tracker's result, or its re-fit with a lost limb found again.
+
+    A limb that moved faster than the tracker could follow (a punch, a kick) leaves
+    foreground unexplained in some view. When such a patch of the hull is large enough
+    (:data:`LIMB_AREA`), every limb that can reach it (:func:`limbs_in_reach`) is set to its
+    best-scoring configuration against the silhouettes by the registration's limb search
+    (:func:`perfcap.register.search.best_limb`, foot free), the best limb, if it scores
+    better than the fit's own pose, is moved there on the tracked surface
+    (:func:`moved_limb`), and the frame is fitted again from that start with the patch's
+    points as targets of any part. The re-fit is kept (status ``limb-recovered``) when it
+    lowers the mean overlap error by :data:`LIMB_GAIN` points.
+
+    Parameters
+    ----------
+    model : perfcap.model.TrackingModel
+    pm : perfcap.track.PatchModel
+    result : perfcap.track.FitResult
+        The tracker's fit of the frame.
+    targets : perfcap.track.Targets
+        The targets it was fitted to.
+    hull : perfcap.hull.HullResult
+    cameras, masks : sequences
+        The frame's views and silhouettes (None for a missing view).
+    up : str
+        The dataset's up axis.
+    opts : perfcap.track.TrackOptions
+    frame : int
+    silhouettes : sequence of DistanceField, optional
+        The silhouette term's fields, as the tracker had them.
+    options : perfcap.register.RegisterOptions, optional
+
+    Returns
+    -------
+    perfcap.track.FitResult
+    """
+    import time
+    from dataclasses import replace
+
+    from scipy.spatial import cKDTree
+
+    from perfcap.body import forward_kinematics
+    from perfcap.errors import InputError
+    from perfcap.fit import patch_transforms
+    from perfcap.register import RegisterOptions, canonical_subject
+    from perfcap.register.search import best_limb, bone_radii, search_score, search_views
+    from perfcap.register.subject import pose, state_from_joints
+    from perfcap.track import Targets, TrackState, fit_frame
+
+    if result.status not in ("ok", "retried"):
+        return result
+    start = time.perf_counter()
+    e = model.mean_edge
+    patches, areas = unexplained_patches(
+        hull, cameras, masks, result.vertices, model.faces, LIMB_MARGIN * e
+    )
+    big = [
+        p
+        for p, a in zip(patches, areas, strict=True)
+        if a >= LIMB_AREA * surface_area(model.vertices, model.faces)
+    ]
+    logger.debug(
+        "track frame %d: unexplained hull patches %s m^2 (a limb needs %.4f)",
+        frame,
+        np.round(areas[:4], 4).tolist(),
+        LIMB_AREA * surface_area(model.vertices, model.faces),
+    )
+    if not big:
+        return result
+    options = options or RegisterOptions()
+    try:
+        obs = observe_frame(hull, cameras, masks, up, frame, options)
+    except InputError:
+        return result
+    weights = skinning_weights(model)
+    subject, _, _ = canonical_subject(model.vertices, model.faces, weights, model.joints)
+    joints = result.state.joints
+    state = state_from_joints(subject.joints, joints)
+    views = search_views(obs, e, LIMB_PX_PER_EDGE)
+    radii = bone_radii(subject)
+    best, best_score = None, search_score(views, *pose(subject, state), radii)
+    reach: dict = {}  # chain -> the unexplained points it can reach
+    for p in big:
+        for chain in limbs_in_reach(joints, model.joints, hull.vertices[p]):
+            reach[chain] = np.concatenate([reach.get(chain, np.zeros((0, 3))), hull.vertices[p]])
+    for chain, points in reach.items():
+        for how, trial in (
+            ("search", best_limb(subject, state, views, chain, obs, 0.0, None)),
+            ("reach", reach_trial(subject, state, views, chain, points)),
+        ):
+            score = search_score(views, *pose(subject, trial), radii)
+            logger.debug(
+                "track frame %d: %s by %s, score %.4f (best %.4f)",
+                frame,
+                chain[0],
+                how,
+                score,
+                best_score,
+            )
+            if score < best_score - 1e-6:
+                best, best_score = trial, score
+    if best is None:
+        return result
+    before = forward_kinematics(subject.joints, state.local_rotations, state.root_translation)
+    after = forward_kinematics(subject.joints, best.local_rotations, best.root_translation)
+    vertices, new_joints = moved_limb(weights, result.vertices, joints, before, after)
+    R, t = patch_transforms(model.vertices, vertices, model.vertex_patch, model.patch_centres)
+    # The unexplained points may belong to any part: the partition labelled them from a
+    # fit that had lost the limb.
+    cluster = np.concatenate(big)
+    d, _ = cKDTree(hull.vertices[cluster]).query(targets.points, distance_upper_bound=1e-9)
+    keep = ~np.isfinite(d)
+    refit_targets = Targets(
+        np.concatenate([targets.points[keep], hull.vertices[cluster]]),
+        np.concatenate([targets.normals[keep], hull.normals[cluster]]),
+        np.concatenate([targets.part[keep], np.full(len(cluster), -1)]),
+        np.concatenate([targets.near_joint[keep], np.zeros(len(cluster), bool)]),
+    )
+    init = TrackState(R, t, new_joints)
+    refit = fit_frame(pm, refit_targets, init, replace(opts, velocity=0.0), silhouettes)
+    elapsed = time.perf_counter() - start
+    result.seconds += elapsed
+    if refit.status != "ok":
+        return result
+    old = mean_overlap(cameras, masks, result.vertices, model.faces)
+    new = mean_overlap(cameras, masks, refit.vertices, model.faces)
+    if not new < old - LIMB_GAIN:
+        logger.info(
+            "track frame %d: limb re-fit rejected (overlap %.2f%% -> %.2f%%)", frame, old, new
+        )
+        return result
+    refit.state.prior = result.state.prior
+    refit.status = "limb-recovered"
+    refit.iterations += result.iterations
+    refit.seconds = result.seconds
+    refit.timings = result.timings
+    logger.info("track frame %d: limb found again (overlap %.2f%% -> %.2f%%)", frame, old, new)
+    return refit

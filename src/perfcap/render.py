@@ -364,36 +364,6 @@ def _fill_spans_cumsum(
     return coverage[:, :width] > 0
 
 
-def winding(vertices: np.ndarray, faces: np.ndarray) -> int:
-    """Orientation of a closed triangle mesh: +1 wound outward, -1 inward, 0 not closed.
-
-    A mesh is closed when every edge is shared by exactly two triangles, in opposite
-    directions; its orientation is the sign of its signed volume.
-
-    Parameters
-    ----------
-    vertices : (V, 3) float, metres
-    faces : (F, 3) int
-
-    Returns
-    -------
-    int
-    """
-    vertices, faces = _check_mesh(vertices, faces)
-    if len(faces) == 0:
-        return 0
-    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    n = int(faces.max()) + 1
-    forward = np.unique(directed[:, 0] * n + directed[:, 1])
-    backward = np.unique(directed[:, 1] * n + directed[:, 0])
-    # Closed and consistently wound: each directed edge once, and its reverse present.
-    if len(forward) != len(directed) or not np.array_equal(forward, backward):
-        return 0
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    volume = float(np.einsum("fa,fa->", a, np.cross(b, c))) / 6.0
-    return int(np.sign(volume))
-
-
 def face_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unnormalised normals (by the winding) and first corners of the triangles.
 
@@ -418,7 +388,7 @@ def front_faces(camera: Camera, planes: tuple[np.ndarray, np.ndarray], sign: int
     planes : (normals, corners)
         :func:`face_planes` of the mesh.
     sign : int
-        :func:`winding` of the mesh (+1 or -1).
+        :func:`perfcap.hull.winding` of the mesh (+1 or -1).
 
     Returns
     -------

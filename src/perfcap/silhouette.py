@@ -346,7 +346,7 @@ def uncovered_pairs(
     gate_px : float
         Pairs farther apart are dropped (a foreground blob far from the subject).
     sign : int
-        :func:`perfcap.render.winding` of the mesh: when it is closed (+1 or -1), only
+        :func:`perfcap.hull.winding` of the mesh: when it is closed (+1 or -1), only
         the triangles facing each camera are drawn (the same silhouette, half the work).
 
     Returns

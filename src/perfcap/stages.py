@@ -701,23 +701,40 @@ def run_track(
         init = TrackState(prev["patch_R"], prev["patch_t"], prev["joints"], prior=prior)
         silhouettes = fields if opts.method == "huang2013" and opts.lambda_s > 0 else None
         result = track_frame(pm, tg, init, opts, silhouettes)
-        if opts.recover and hull is not None and ds is not None:
+        if (opts.recover or opts.recover_limbs) and hull is not None and ds is not None:
             from perfcap.hull import read_hull
-            from perfcap.recovery import recover_if_lost
+            from perfcap.recovery import recover_if_lost, recover_limbs
 
             options = register_options(register) if register is not None else None
-            result = recover_if_lost(
-                tm,
-                result,
-                read_hull(hull),
-                ds.cameras,
-                masks,
-                ds.up,
-                fields,
-                frame,
-                prev["joints"],
-                options,
-            )
+            frame_hull = read_hull(hull)
+            if opts.recover:
+                result = recover_if_lost(
+                    tm,
+                    result,
+                    frame_hull,
+                    ds.cameras,
+                    masks,
+                    ds.up,
+                    fields,
+                    frame,
+                    prev["joints"],
+                    options,
+                )
+            if opts.recover_limbs:
+                result = recover_limbs(
+                    tm,
+                    pm,
+                    result,
+                    tg,
+                    frame_hull,
+                    ds.cameras,
+                    masks,
+                    ds.up,
+                    opts,
+                    frame,
+                    silhouettes,
+                    options,
+                )
     save_fit(
         out_npz,
         out_ply,

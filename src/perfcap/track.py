@@ -208,6 +208,11 @@ class TrackOptions:
         Register a lost frame again from its own hull and silhouettes (pose only, the
         model's shape; :mod:`perfcap.recovery`) and go on from there (status
         ``reregistered``). Done by the track stage, not by :func:`track_frame`.
+    recover_limbs : bool
+        Look for a limb the fit lost (a punch or kick faster than the tracker followed)
+        where the silhouettes show foreground the fit leaves unexplained, and fit the
+        frame again from it (:func:`perfcap.recovery.recover_limbs`, status
+        ``limb-recovered``). Done by the track stage, not by :func:`track_frame`.
     lambda_s : float
         Weight of the silhouette term (``huang2013`` only, :mod:`perfcap.silhouette`):
         the mean, over the rim vertices of every view, of the squared distance in metres
@@ -246,6 +251,7 @@ class TrackOptions:
     energy_jump: float = 10.0
     retry: bool = True
     recover: bool = True
+    recover_limbs: bool = True
     lambda_s: float = 30.0
     lambda_u: float = 0.0
     silhouette_px: float = 2.0
@@ -396,7 +402,7 @@ class PatchModel:
     faces : (F, 3) int
         The model's triangles (for renderings).
     winding : int
-        :func:`perfcap.render.winding` of the faces (0: not closed).
+        :func:`perfcap.hull.winding` of the faces (0: not closed).
     """
 
     vertices: np.ndarray
@@ -517,8 +523,7 @@ def patch_model(model) -> PatchModel:
     -------
     PatchModel
     """
-    from perfcap.hull import vertex_normals
-    from perfcap.render import winding
+    from perfcap.hull import vertex_normals, winding
 
     adjacency = model.patch_adjacency.tocoo()
     upper = adjacency.row < adjacency.col

@@ -564,14 +564,16 @@ def best_limb(
     chain: tuple[str, str, str],
     obs: Observation,
     heading: float,
-    foot: np.ndarray,
+    foot: np.ndarray | None,
 ) -> ArticulatedState:
     """The pose with one limb set to its best-scoring plausible configuration.
 
     Two passes over :data:`FINE_DIRECTIONS` (body frame of the torso): the upper bone in
     every plausible direction, with the limb's bend kept and with the limb straight,
     then, for the best :data:`UPPER_KEEP` of those, the lower bone in every plausible
-    direction.
+    direction. With ``foot`` (the feet's flat frame), a leg's foot is kept flat and the
+    pose put back on the floor; with None (a tracked frame: a kicking foot is off the
+    floor) the foot keeps its rotation relative to the shin.
     """
     leg = chain[0].startswith("hip")
     side = 1.0 if chain[0].endswith("_l") else -1.0
@@ -598,7 +600,7 @@ def best_limb(
     k = int(np.argmin(search.scores(glob, joints)))
     trial = set_direction(state, subject.joints, J[chain[0]], J[chain[1]], uppers[k])
     trial = set_direction(trial, subject.joints, J[chain[1]], J[chain[2]], lowers[k])
-    if leg:
+    if leg and foot is not None:
         trial = feet_on_floor(subject, flat_feet(subject, trial, obs, heading), obs)
     return trial
 

@@ -98,6 +98,7 @@ $defs:
       bone_jump: {type: number, exclusiveMinimum: 0}
       retry: {type: boolean}
       recover: {type: boolean}
+      recover_limbs: {type: boolean}
       stiffness_start: {type: number, minimum: 1}
       stiffness_decay: {type: number, exclusiveMinimum: 0, maximum: 1}
       sigma_decay: {type: number, minimum: 0, maximum: 1}
@@ -352,6 +353,7 @@ properties:
       energy_jump: 10.0
       retry: true
       recover: true
+      recover_limbs: true
       lambda_s: 30.0
       lambda_u: 0.0
       silhouette_px: 2.0

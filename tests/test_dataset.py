@@ -539,3 +539,19 @@ def test_a_bad_missing_view_policy_is_named(native: Path):
         InputError, match=rf"^{native / 'dataset.json'}: missing_views must be one of error, skip"
     ):
         open_dataset(native)
+
+
+def test_image_size_reads_a_png_header_and_decodes_other_formats(tmp_path):
+    from perfcap.dataset import _image_size
+
+    for name, image in (
+        ("mask.png", np.zeros((37, 53), np.uint8)),
+        ("deep.png", np.zeros((41, 29, 3), np.uint16)),
+        ("mask.jpg", np.zeros((37, 53), np.uint8)),
+        ("mask.bmp", np.zeros((12, 7), np.uint8)),
+    ):
+        cv2.imwrite(str(tmp_path / name), image)
+        assert _image_size(tmp_path / name) == (image.shape[1], image.shape[0])
+    (tmp_path / "cut.png").write_bytes((tmp_path / "mask.png").read_bytes()[:20])
+    with pytest.raises(InputError, match=r"cut\.png: unreadable image"):
+        _image_size(tmp_path / "cut.png")

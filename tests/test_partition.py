@@ -476,6 +476,26 @@ def test_a_limb_that_moved_far_is_supported_and_the_rest_is_not():
     assert not support[-1]
     none = unexplained_support(points, cameras, [None] * 8, before, body.faces, margin=0.02)
     assert not none.any()
+    # The renderings are cropped to the silhouettes' boxes: the same answer as whole images,
+    # a distorting lens included.
+    from dataclasses import replace
+
+    import cv2
+
+    cameras[0] = replace(cameras[0], dist=np.array([-0.2, 0.05, 0.001, -0.001, 0.0]))
+    masks[0] = render_silhouette(cameras[0], after, body.faces)
+    expected = np.zeros(len(points), dtype=bool)
+    for camera, mask in zip(cameras, masks, strict=True):
+        _, depth = camera.project(before)
+        grow = int(np.ceil(camera.K[0, 0] * 0.02 / np.median(depth)))
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))
+        drawn = cv2.dilate(render_silhouette(camera, before, body.faces).astype(np.uint8), disc)
+        pixels, depth = camera.project(points)
+        u, v = np.round(pixels).astype(int).T
+        ok = (depth > 0) & (u >= 0) & (v >= 0) & (u < camera.width) & (v < camera.height)
+        expected[ok] |= mask[v[ok], u[ok]] & (drawn[v[ok], u[ok]] == 0)
+    got = unexplained_support(points, cameras, masks, before, body.faces, margin=0.02)
+    np.testing.assert_array_equal(got, expected)
 
 
 def test_supported_points_are_kept_unless_most_of_the_hull_is_unexplained():

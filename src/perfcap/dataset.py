@@ -1054,10 +1054,24 @@ def _read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
     return values.reshape(shape)
 
 
+#: A PNG file's first 8 bytes, then its IHDR chunk's length and type.
+_PNG_HEADER = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR"
+
+
 def _image_size(path: Path) -> tuple[int, int]:
-    """(width, height) of an image, read from its header where possible."""
+    """(width, height) of an image, read from its header where possible.
+
+    A PNG's size is in its first 24 bytes (decoding a 1600x1200 mask to learn it cost
+    every job that opens an 8-view dataset 0.1 s); other formats are decoded.
+    """
     import cv2
 
+    with open(path, "rb") as handle:
+        head = handle.read(24)
+    if len(head) == 24 and head[:16] == _PNG_HEADER:
+        width, height = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+        if width > 0 and height > 0:
+            return width, height
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise InputError(f"{path}: unreadable image")

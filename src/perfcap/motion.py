@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.interpolate import PchipInterpolator
 from scipy.spatial.transform import Rotation, Slerp
 
 from perfcap.body import forward_kinematics
@@ -317,6 +316,10 @@ def _keyframes(knots: Sequence[float], values: np.ndarray, phase: np.ndarray) ->
     -------
     (F, ...) float
     """
+    # Imported here: scipy.interpolate costs every track job 0.17 s (the tracker reaches
+    # this module through the registration's pose tools, which never interpolate).
+    from scipy.interpolate import PchipInterpolator
+
     k = np.asarray(knots, dtype=np.float64)
     v = np.asarray(values, dtype=np.float64)
     # One copy of the cycle on each side is enough because PCHIP is local.

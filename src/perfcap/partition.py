@@ -506,28 +506,64 @@ def unexplained_support(
     """
     import cv2
 
-    from perfcap.render import render_silhouette
+    from perfcap.hull import winding
+    from perfcap.render import face_planes, front_faces, render_silhouette
 
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    prev_faces = np.asarray(prev_faces, dtype=np.int64)
     support = np.zeros(len(points), dtype=bool)
+    # A closed fit's silhouette is drawn from its camera-facing triangles alone.
+    sign = winding(prev_vertices, prev_faces)
+    planes = face_planes(prev_vertices, prev_faces) if sign else None
     for camera, mask in zip(cameras, masks, strict=True):
         if mask is None or not len(points):
             continue
-        rendered = render_silhouette(camera, prev_vertices, prev_faces)
+        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+        if not len(rows):
+            continue
         _, depth = camera.project(prev_vertices)
         grow = int(np.ceil(camera.K[0, 0] * margin / max(float(np.median(depth)), 1e-6)))
+        # Only pixels inside the silhouette can be unexplained: render and grow the fit in
+        # the silhouette's box, widened by the growth (what lies farther cannot reach in).
+        y0, y1 = max(rows[0] - grow, 0), min(rows[-1] + grow + 1, mask.shape[0])
+        x0, x1 = max(cols[0] - grow, 0), min(cols[-1] + grow + 1, mask.shape[1])
+        drawn = prev_faces[front_faces(camera, planes, sign)] if sign else prev_faces
+        rendered = render_silhouette(crop_camera(camera, x0, y0, x1, y1), prev_vertices, drawn)
         if grow > 0:
             disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))
             rendered = cv2.dilate(rendered.astype(np.uint8), disc).astype(bool)
-        unexplained = mask & ~rendered
+        unexplained = mask[y0:y1, x0:x1] & ~rendered
         pixels, depth = camera.project(points)
-        u = np.round(pixels[:, 0]).astype(np.int64)
-        v = np.round(pixels[:, 1]).astype(np.int64)
-        inside = (depth > 0) & (u >= 0) & (v >= 0) & (u < mask.shape[1]) & (v < mask.shape[0])
+        u = np.round(pixels[:, 0]).astype(np.int64) - x0
+        v = np.round(pixels[:, 1]).astype(np.int64) - y0
+        inside = (depth > 0) & (u >= 0) & (v >= 0) & (u < x1 - x0) & (v < y1 - y0)
         hit = np.zeros(len(points), dtype=bool)
         hit[inside] = unexplained[v[inside], u[inside]]
         support |= hit
     return support
+
+
+def crop_camera(camera, x0: int, y0: int, x1: int, y1: int):
+    """The camera whose image is the pixels ``[x0, x1) x [y0, y1)`` of ``camera``'s.
+
+    Parameters
+    ----------
+    camera : perfcap.cameras.Camera
+    x0, y0, x1, y1 : int
+        Crop, pixels.
+
+    Returns
+    -------
+    perfcap.cameras.Camera
+        Same pose and lens (distortion applies before the intrinsics), principal point
+        shifted by ``(x0, y0)``.
+    """
+    from dataclasses import replace
+
+    K = np.array(camera.K, dtype=np.float64)
+    K[0, 2] -= x0
+    K[1, 2] -= y0
+    return replace(camera, K=K, width=int(x1 - x0), height=int(y1 - y0))
 
 
 def empty_targets() -> dict[str, np.ndarray]:

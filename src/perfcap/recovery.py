@@ -567,16 +567,13 @@ def recover_limbs(
     patches, areas = unexplained_patches(
         hull, cameras, masks, result.vertices, model.faces, LIMB_MARGIN * e
     )
-    big = [
-        p
-        for p, a in zip(patches, areas, strict=True)
-        if a >= LIMB_AREA * surface_area(model.vertices, model.faces)
-    ]
+    needed = LIMB_AREA * surface_area(model.vertices, model.faces)
+    big = [p for p, a in zip(patches, areas, strict=True) if a >= needed]
     logger.debug(
         "track frame %d: unexplained hull patches %s m^2 (a limb needs %.4f)",
         frame,
         np.round(areas[:4], 4).tolist(),
-        LIMB_AREA * surface_area(model.vertices, model.faces),
+        needed,
     )
     if not big:
         return result

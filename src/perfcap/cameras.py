@@ -7,7 +7,7 @@ Pixel ``(u, v)`` has its centre at integer coordinates, ``u`` right, ``v`` down.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.linalg
@@ -142,6 +142,27 @@ class Camera:
             "t": self.t.tolist(),
             "dist": self.dist.tolist(),
         }
+
+
+def crop_camera(camera: Camera, x0: int, y0: int, x1: int, y1: int) -> Camera:
+    """The camera whose image is the pixels ``[x0, x1) x [y0, y1)`` of ``camera``'s.
+
+    Parameters
+    ----------
+    camera : Camera
+    x0, y0, x1, y1 : int
+        Crop, pixels.
+
+    Returns
+    -------
+    Camera
+        Same pose and lens (distortion applies before the intrinsics), principal point
+        shifted by ``(x0, y0)``.
+    """
+    K = np.array(camera.K, dtype=np.float64)
+    K[0, 2] -= x0
+    K[1, 2] -= y0
+    return replace(camera, K=K, width=int(x1 - x0), height=int(y1 - y0))
 
 
 def normalised_to_pixels(xn: np.ndarray, K: np.ndarray) -> np.ndarray:

@@ -478,6 +478,7 @@ def unexplained_support(
     prev_vertices: np.ndarray,
     prev_faces: np.ndarray,
     margin: float,
+    sign: int | None = None,
 ) -> np.ndarray:
     """Hull points that some view sees where the previous fit explains nothing.
 
@@ -499,6 +500,9 @@ def unexplained_support(
     margin : float, metres
         Growth of the previous fit's rendering, turned into pixels per view at the
         fit's median depth.
+    sign : int, optional
+        :func:`perfcap.hull.winding` of the faces if known (it depends on the topology
+        only, and costs ~10 ms for a 10,000-triangle model).
 
     Returns
     -------
@@ -506,6 +510,7 @@ def unexplained_support(
     """
     import cv2
 
+    from perfcap.cameras import crop_camera
     from perfcap.hull import winding
     from perfcap.render import face_planes, front_faces, render_silhouette
 
@@ -513,7 +518,8 @@ def unexplained_support(
     prev_faces = np.asarray(prev_faces, dtype=np.int64)
     support = np.zeros(len(points), dtype=bool)
     # A closed fit's silhouette is drawn from its camera-facing triangles alone.
-    sign = winding(prev_vertices, prev_faces)
+    if sign is None:
+        sign = winding(prev_vertices, prev_faces)
     planes = face_planes(prev_vertices, prev_faces) if sign else None
     for camera, mask in zip(cameras, masks, strict=True):
         if mask is None or not len(points):
@@ -541,29 +547,6 @@ def unexplained_support(
         hit[inside] = unexplained[v[inside], u[inside]]
         support |= hit
     return support
-
-
-def crop_camera(camera, x0: int, y0: int, x1: int, y1: int):
-    """The camera whose image is the pixels ``[x0, x1) x [y0, y1)`` of ``camera``'s.
-
-    Parameters
-    ----------
-    camera : perfcap.cameras.Camera
-    x0, y0, x1, y1 : int
-        Crop, pixels.
-
-    Returns
-    -------
-    perfcap.cameras.Camera
-        Same pose and lens (distortion applies before the intrinsics), principal point
-        shifted by ``(x0, y0)``.
-    """
-    from dataclasses import replace
-
-    K = np.array(camera.K, dtype=np.float64)
-    K[0, 2] -= x0
-    K[1, 2] -= y0
-    return replace(camera, K=K, width=int(x1 - x0), height=int(y1 - y0))
 
 
 def empty_targets() -> dict[str, np.ndarray]:

@@ -92,7 +92,13 @@ def track_sequence(
             supported = None
             if margin is not None and motion is not None:
                 supported = unexplained_support(
-                    hull.vertices, dataset.cameras, masks, previous[-1], model.faces, margin
+                    hull.vertices,
+                    dataset.cameras,
+                    masks,
+                    previous[-1],
+                    model.faces,
+                    margin,
+                    pm.winding,
                 )
             targets = partition_frame(
                 hull.vertices,

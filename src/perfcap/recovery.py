@@ -274,7 +274,13 @@ LIMB_PX_PER_EDGE = 2.0
 
 
 def unexplained_patches(
-    hull, cameras: Sequence, masks: Sequence, vertices: np.ndarray, faces: np.ndarray, margin: float
+    hull,
+    cameras: Sequence,
+    masks: Sequence,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    margin: float,
+    sign: int | None = None,
 ) -> tuple[list[np.ndarray], np.ndarray]:
     """Connected patches of hull surface that some view sees where the fit explains nothing.
 
@@ -288,6 +294,8 @@ def unexplained_patches(
     faces : (F, 3) int
     margin : float, metres
         Growth of the fit's rendering (:func:`perfcap.partition.unexplained_support`).
+    sign : int, optional
+        :func:`perfcap.hull.winding` of ``faces`` if known.
 
     Returns
     -------
@@ -303,13 +311,13 @@ def unexplained_patches(
     n = len(hull.vertices)
     if n == 0 or len(hull.faces) == 0:
         return [], np.zeros(0)
-    supported = unexplained_support(hull.vertices, cameras, masks, vertices, faces, margin)
+    supported = unexplained_support(hull.vertices, cameras, masks, vertices, faces, margin, sign)
     if not supported.any():
         return [], np.zeros(0)
     hf = np.asarray(hull.faces, dtype=np.int64)
-    a, b, c = (hull.vertices[hf[:, i]] for i in range(3))
-    face_area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    vertex_area = np.bincount(hf.ravel(), np.repeat(face_area / 3.0, 3), minlength=n)
+    vertex_area = np.bincount(
+        hf.ravel(), np.repeat(face_areas(hull.vertices, hf) / 3.0, 3), minlength=n
+    )
     edges = np.concatenate([hf[:, [0, 1]], hf[:, [1, 2]], hf[:, [2, 0]]])
     edges = edges[supported[edges[:, 0]] & supported[edges[:, 1]]]
     graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
@@ -327,10 +335,8 @@ def limbs_in_reach(joints: np.ndarray, rest_joints: np.ndarray, points: np.ndarr
     two bones) of some of the points; of those, the :data:`LIMB_CANDIDATES` nearest in
     limb lengths are returned, nearest first.
     """
-    from perfcap.register.subject import LIMBS
-    from perfcap.skeleton import JOINT_NAMES
+    from perfcap.register.subject import LIMBS, J
 
-    J = {name: k for k, name in enumerate(JOINT_NAMES)}
     found = []
     for chain in LIMBS:
         a, b, c = (J[n] for n in chain)
@@ -468,23 +474,18 @@ def moved_limb(
     rel = G1 @ np.transpose(G0, (0, 2, 1))  # (15, 3, 3)
     moved = np.einsum("jab,vjb->vja", rel, vertices[:, None, :] - p0[None]) + p1[None]
     out = np.einsum("vj,vja->va", weights, moved) / np.maximum(weights.sum(axis=1), 1e-12)[:, None]
+    parent = np.asarray(PARENTS[1:])
     new_joints = joints.copy()
-    for j in range(1, len(joints)):
-        k = PARENTS[j]
-        new_joints[j] = rel[k] @ (joints[j] - p0[k]) + p1[k]
+    new_joints[1:] = np.einsum("jab,jb->ja", rel[parent], joints[1:] - p0[parent]) + p1[parent]
     return out, new_joints
 
 
 def mean_overlap(cameras: Sequence, masks: Sequence, vertices: np.ndarray, faces: np.ndarray):
     """Mean silhouette overlap error (percent) of a surface over the views with a mask."""
-    from perfcap.render import overlap_error, render_silhouette
+    from perfcap.evaluate import overlap_errors
 
-    errors = [
-        overlap_error(render_silhouette(c, vertices, faces), m)
-        for c, m in zip(cameras, masks, strict=True)
-        if m is not None
-    ]
-    return float(np.nanmean(errors)) if errors else float("nan")
+    errors = overlap_errors(cameras, vertices, faces, masks)
+    return float(np.nanmean(errors)) if np.any(np.isfinite(errors)) else float("nan")
 
 
 #: A limb re-fit replaces the tracker's fit only when it lowers the mean overlap error
@@ -492,10 +493,11 @@ def mean_overlap(cameras: Sequence, masks: Sequence, vertices: np.ndarray, faces
 LIMB_GAIN = 0.2
 
 
-def surface_area(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Area of a triangle mesh, square metres."""
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    return float(0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
+def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Areas of a mesh's triangles, ``(F,)`` square metres."""
+    from perfcap.render import face_planes
+
+    return 0.5 * np.linalg.norm(face_planes(vertices, faces)[0], axis=1)
 
 
 def recover_limbs(
@@ -565,9 +567,11 @@ def recover_limbs(
     start = time.perf_counter()
     e = model.mean_edge
     patches, areas = unexplained_patches(
-        hull, cameras, masks, result.vertices, model.faces, LIMB_MARGIN * e
+        hull, cameras, masks, result.vertices, model.faces, LIMB_MARGIN * e, pm.winding
     )
-    needed = LIMB_AREA * surface_area(model.vertices, model.faces)
+    if not patches:
+        return result
+    needed = LIMB_AREA * float(face_areas(model.vertices, model.faces).sum())
     big = [p for p, a in zip(patches, areas, strict=True) if a >= needed]
     logger.debug(
         "track frame %d: unexplained hull patches %s m^2 (a limb needs %.4f)",

@@ -263,6 +263,9 @@ def test_bad_model_files(native: Path):
     skel.write_text(json.dumps(data))
     report = check_dataset(NativeDataset(native))
     assert report.errors == [f"{skel}: missing joint(s) {JOINT_NAMES[-1]}"]
+    assert check_dataset(NativeDataset(native), frames=[]).errors == report.errors
+    # A frame's check reads its silhouettes only: the model is the dataset check's.
+    assert check_dataset(NativeDataset(native), frames=[1]).ok
     data = json.loads(skel.read_text())
     data["joints"].append({"name": JOINT_NAMES[-1], "parent": "pelvis", "position": [0, 0, 0]})
     skel.write_text(json.dumps(data))

@@ -235,6 +235,33 @@ def test_explicit_box_caps_the_hull(rest: Scene) -> None:
     assert mesh.is_watertight and mesh.volume > 0
 
 
+def test_automatic_box_is_the_cones_extent_by_linear_programmes(rest: Scene) -> None:
+    """The box from the cones' vertices equals six linear programmes per cone subset."""
+    from scipy.optimize import linprog
+
+    from perfcap.hull import _polytope_box, _silhouette_halfspaces
+
+    views = zip(rest.cameras, rest.masks, strict=True)
+    cones = [_silhouette_halfspaces(c, m, True) for c, m in views]
+    bounds = np.array([[-5.0, -5.0, -5.0], [5.0, 5.0, 5.0]])
+    rng = np.random.default_rng(3)
+    for size in (2, 3, len(cones)):
+        subset = rng.choice(len(cones), size, replace=False)
+        A = np.vstack([cones[i][0] for i in subset])
+        b = np.concatenate([cones[i][1] for i in subset])
+        expected = np.empty((2, 3))
+        for axis in range(3):
+            for side, sign in ((0, 1.0), (1, -1.0)):
+                c = np.zeros(3)
+                c[axis] = sign
+                res = linprog(c, A_ub=A, b_ub=b, bounds=bounds.T.tolist(), method="highs")
+                expected[side, axis] = res.x[axis]
+        np.testing.assert_allclose(_polytope_box(A, b, bounds), expected, atol=1e-7)
+    # A cone cut by a half-space behind its camera: nothing is left.
+    away = (np.vstack([cones[0][0], -cones[0][0][-1:]]), np.append(cones[0][1], -100.0))
+    assert _polytope_box(*away, bounds) is None
+
+
 def test_lens_distortion(rest: Scene) -> None:
     dist = np.array([-0.25, 0.08, 0.001, -0.001, 0.0])
     cameras = [Camera(c.name, c.width, c.height, c.K, c.R, c.t, dist) for c in rest.cameras]

@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import scipy.linalg
 
 from perfcap.errors import InputError
 
@@ -307,6 +306,10 @@ def from_projection_matrix(
     if np.linalg.det(M) < 0:
         P = -P
         M = -M
+    # Imported here: opening a dataset of P matrices is the only use, and scipy.linalg
+    # costs a frame check or hull job ~0.25 s to import.
+    import scipy.linalg
+
     K, R = scipy.linalg.rq(M)
     signs = np.sign(np.diag(K))
     signs[signs == 0] = 1.0

@@ -10,7 +10,6 @@ import numpy as np
 
 from perfcap.dataset import Dataset
 from perfcap.errors import InputError
-from perfcap.model import mean_edge_length, mesh_edges
 
 
 @dataclass
@@ -61,16 +60,20 @@ def check_dataset(
         the other views) instead of reporting them as errors; also implied by the
         dataset's ``missing_views = "skip"`` policy.
     frames : sequence of int, optional
-        The frames whose silhouettes are read (default: all; ``[]``: none, only the
-        cameras, the model and the ground truth). The workflow checks each frame apart,
-        so that a corrected silhouette reruns only its frame.
+        The frames whose silhouettes are read. Default: all, with the cameras, the model
+        and the ground truth; ``[]``: no frame, only the cameras, the model and the ground
+        truth; a list of frames: their silhouettes only. The workflow checks each frame
+        apart, so that a corrected silhouette reruns only its frame.
 
     Returns
     -------
     CheckReport
     """
     report = CheckReport()
-    if frames is None or not len(frames):
+    # A frame's check reads its silhouettes only: the model and ground truth are the
+    # dataset's check (the workflow runs one per frame, and a model check costs ~1 s).
+    whole = frames is None or not len(frames)
+    if whole:
         # A recording's takes and plates, checked with the cameras.
         report.errors += getattr(dataset, "recording_problems", list)()
     if frames is None and dataset.format == "video" and not dataset.has_silhouettes():
@@ -100,6 +103,8 @@ def check_dataset(
                 report.errors.append(f"camera {cam.name}, frame {frame}: {path}: empty silhouette")
             fractions.append(fraction)
         report.coverage[cam.name] = float(np.mean(fractions)) if fractions else float("nan")
+    if not whole:
+        return report
     if dataset.has_model():
         try:
             model = dataset.model()
@@ -175,6 +180,7 @@ def model_problems(model, where: Path) -> list[str]:
     """
     import trimesh
 
+    from perfcap.model import mean_edge_length, mesh_edges
     from perfcap.skeleton import JOINT_NAMES
 
     mesh = trimesh.Trimesh(model.vertices, model.faces, process=False)
@@ -223,6 +229,7 @@ def placement_problems(
     -------
     list of str
     """
+    from perfcap.model import mean_edge_length, mesh_edges
     from perfcap.recovery import outside_fraction
     from perfcap.silhouette import distance_fields
     from perfcap.skeleton import JOINT_NAMES

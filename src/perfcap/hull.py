@@ -807,22 +807,45 @@ def _silhouette_halfspaces(
 
 
 def _polytope_box(A: np.ndarray, b: np.ndarray, bounds: np.ndarray) -> np.ndarray | None:
-    """Bounding box of ``{X : A X <= b}`` within ``bounds`` by 6 linear programmes."""
-    from scipy.optimize import linprog
+    """Bounding box of ``{X : A X <= b}`` within ``bounds``, from the polytope's vertices.
 
-    box = np.empty((2, 3))
-    limits = list(zip(bounds[0], bounds[1], strict=True))
-    for axis in range(3):
-        for side, sign in ((0, 1.0), (1, -1.0)):
-            c = np.zeros(3)
-            c[axis] = sign
-            res = linprog(c, A_ub=A, b_ub=b, bounds=limits, method="highs")
-            if res.status == 2:  # infeasible
-                return None
-            if res.status != 0:
-                return bounds.copy()
-            box[side, axis] = res.x[axis]
-    return box
+    The extent of a bounded polytope along an axis is reached at a vertex, and a vertex
+    is where three of its planes meet: every triple of planes is solved at once and the
+    points inside all half-spaces are kept. (Six linear programmes give the same box, but
+    importing scipy.optimize costs a hull job more than carving the hull.)
+
+    Parameters
+    ----------
+    A : (m, 3) float
+    b : (m,) float
+        Half-spaces ``A X <= b``, metres.
+    bounds : (2, 3) float, metres
+        The box the polytope is clipped to.
+
+    Returns
+    -------
+    (2, 3) float, metres, or None when the polytope is empty.
+    """
+    planes = np.vstack([A, np.eye(3), -np.eye(3)])
+    offsets = np.concatenate([b, bounds[1], -bounds[0]])
+    norms = np.linalg.norm(planes, axis=1)
+    keep = norms > 0
+    if np.any(offsets[~keep] < 0):
+        return None  # 0 . X <= negative: nothing satisfies it
+    planes, offsets = planes[keep] / norms[keep, None], offsets[keep] / norms[keep]
+    triples = np.fromiter(
+        itertools.combinations(range(len(planes)), 3), dtype=np.dtype((np.intp, 3))
+    )
+    M = planes[triples]
+    solvable = np.abs(np.linalg.det(M)) > 1e-9
+    M, rhs = M[solvable], offsets[triples[solvable]]
+    vertices = np.linalg.solve(M, rhs[..., None])[..., 0]
+    scale = 1.0 + float(np.abs(bounds).max())
+    inside = np.all(vertices @ planes.T <= offsets + 1e-9 * scale, axis=1)
+    if not inside.any():
+        return None
+    vertices = vertices[inside]
+    return np.array([vertices.min(axis=0), vertices.max(axis=0)])
 
 
 def automatic_box(

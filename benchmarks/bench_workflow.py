@@ -5,17 +5,20 @@ For each sequence, a synthetic dataset (with its model) is made first, untimed; 
 * in process: ``perfcap.pipeline.track_sequence`` (model preparation, then hull,
   partition and fit per frame, one process, one core), seconds per frame;
 * workflow: ``snakemake --cores 2`` up to the last frame's fit (the dataset's checks, the
-  model, every hull and the chain of track jobs, each a frame's partition and fit),
+  model, every hull and the chain of track jobs, each the partitions and fits of a block
+  of frames),
   wall seconds per frame;
 
 and prints their ratio, with the per-job overhead of the hull and track jobs: the job's
-wall time (its ``benchmark:`` file) less the stage's own timer (its log line). Absolute
-times differ up to 3x between machines of one kind; the ratio is measured in one run.
+wall time (its ``benchmark:`` file) less the stage's own timer (the hull's log line; the
+sum of a track job's frames in its timing table: a track job is a block of
+``workflow.chain_frames`` frames). Absolute times differ up to 3x between machines of
+one kind; the ratio is measured in one run.
 
 Sequences: the demo (jumping jacks, 10 frames, 8 views at 640x480) and 8 views at
 1000x1000 (``--frames``, default 30, of the kick).
 
-Usage: ``python benchmarks/bench_workflow.py [--frames 30] [--quick]``
+Usage: ``python benchmarks/bench_workflow.py [--frames 30] [--quick] [--chain-frames N]``
 """
 
 from __future__ import annotations
@@ -34,10 +37,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 
 #: The stage's own timer in each job's log.
-TIMERS = {
-    "hull": re.compile(r"hull frame \d+: .* in ([0-9.]+) s"),
-    "track": re.compile(r"frame \d+: partition ([0-9.]+) s, track ([0-9.]+) s"),
-}
+HULL_TIMER = re.compile(r"hull frame \d+: .* in ([0-9.]+) s")
 
 
 def make_dataset(root: Path, synth: dict) -> Path:
@@ -68,9 +68,14 @@ def in_process(path: Path) -> float:
     return (time.perf_counter() - start) / (len(outputs) + 1)
 
 
-def workflow(path: Path, work: Path, frames: int) -> tuple[float, dict[str, list[float]]]:
-    """Wall seconds per frame of Snakemake up to the last fit, and per-job overheads."""
-    config = {"datasets": {"bench": {"path": str(path)}}}
+def workflow(
+    path: Path, work: Path, frames: int, chain: int | None = None
+) -> tuple[float, dict[str, list[float]]]:
+    """Wall seconds per frame of Snakemake up to the last fit, and per-job overheads
+    (``chain``: frames per track job, default the config's)."""
+    config: dict = {"datasets": {"bench": {"path": str(path)}}}
+    if chain is not None:
+        config["workflow"] = {"chain_frames": chain}
     work.mkdir()
     (work / "config.yaml").write_text(yaml.safe_dump(config))
     target = f"results/bench/fit/{frames - 1:06d}.npz"
@@ -82,24 +87,31 @@ def workflow(path: Path, work: Path, frames: int) -> tuple[float, dict[str, list
     wall = time.perf_counter() - start
     if run.returncode != 0:
         sys.exit(run.stderr[-3000:])
-    overhead: dict[str, list[float]] = {}
+    overhead: dict[str, list[float]] = {"hull": [], "track": []}
     results = work / "results" / "bench"
-    for stage, pattern in TIMERS.items():
-        for tsv in sorted((results / "benchmarks" / stage).glob("*.tsv")):
-            job = float(tsv.read_text().splitlines()[1].split("\t")[0])
-            match = pattern.search((results / "logs" / stage / f"{tsv.stem}.log").read_text())
-            if match:
-                own = sum(float(g) for g in match.groups())
-                overhead.setdefault(stage, []).append(job - own)
+    for tsv in sorted((results / "benchmarks" / "hull").glob("*.tsv")):
+        match = HULL_TIMER.search((results / "logs" / "hull" / f"{tsv.stem}.log").read_text())
+        if match:
+            overhead["hull"].append(job_seconds(tsv) - float(match.group(1)))
+    # A track job is a block of frames: its own time is the sum of its frames' seconds.
+    for tsv in sorted((results / "benchmarks" / "track").glob("*.tsv")):
+        table = results / "timing" / f"track_{tsv.stem}.tsv"
+        frames_s = [float(line.split("\t")[2]) for line in table.read_text().splitlines()[1:]]
+        overhead["track"].append(job_seconds(tsv) - sum(frames_s))
     return wall / frames, overhead
 
 
-def measure(name: str, synth: dict) -> None:
+def job_seconds(tsv: Path) -> float:
+    """A job's wall seconds from its Snakemake benchmark file."""
+    return float(tsv.read_text().splitlines()[1].split("\t")[0])
+
+
+def measure(name: str, synth: dict, chain: int | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="bench_workflow_") as tmp:
         root = Path(tmp)
         path = make_dataset(root, synth)
         memory = in_process(path)
-        flow, overhead = workflow(path, root / "work", synth["frames"])
+        flow, overhead = workflow(path, root / "work", synth["frames"], chain)
     print(
         f"\n{name}: {synth['frames']} frames, {synth['cameras']} views at "
         f"{synth['width']}x{synth['height']} ({synth['motion']})"
@@ -118,12 +130,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=30, help="frames of the 1000x1000 run")
     parser.add_argument("--quick", action="store_true", help="the demo only")
+    parser.add_argument(
+        "--chain-frames", type=int, help="frames per track job (default: the config's, 10)"
+    )
     args = parser.parse_args()
     demo = {"motion": "jumping_jacks", "frames": 10, "cameras": 8, "width": 640, "height": 480}
-    measure("demo", demo)
+    measure("demo", demo, args.chain_frames)
     if not args.quick:
         large = {"motion": "kick", "frames": args.frames, "cameras": 8}
-        measure("large", {**large, "width": 1000, "height": 1000})
+        measure("large", {**large, "width": 1000, "height": 1000}, args.chain_frames)
 
 
 if __name__ == "__main__":

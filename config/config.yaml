@@ -166,3 +166,7 @@ register:
 # tracking) are scored apart: holdout_overlap, the honest figure on real data.
 evaluate:
   holdout_views: []
+
+# How Snakemake runs the stages (config/README.md, `workflow`).
+workflow:
+  chain_frames: 10

@@ -42,6 +42,7 @@ SECTIONS = (
     "track",
     "register",
     "evaluate",
+    "workflow",
 )
 
 

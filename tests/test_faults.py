@@ -51,7 +51,9 @@ def started(workdir: Path, stage: str) -> int:
     logs = sorted((workdir / ".snakemake" / "log").glob("*.snakemake.log"))
     if not logs:
         return 0
-    return len(re.findall(rf"^(?:local)?rule {stage}:$", logs[-1].read_text(), re.MULTILINE))
+    # Track rules are named per block of frames: track_<dataset>_<first>_<last>.
+    name = rf"{stage}_\w+" if stage == "track" else stage
+    return len(re.findall(rf"^(?:local)?rule {name}:$", logs[-1].read_text(), re.MULTILINE))
 
 
 def kill_during(workdir: Path, stage: str, delay: float) -> bool:

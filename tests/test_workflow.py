@@ -58,9 +58,15 @@ def test_tiny_synthetic_run(tmp_path: Path):
         load_fit(tmp_path / f"results/tiny/fit/{f:06d}.npz")["status"] for f in range(FRAMES)
     ]
     assert statuses[0] == "reference" and all(s in ("ok", "retried") for s in statuses[1:])
+    # The five frames are one track job (workflow.chain_frames 10): its benchmark, its
+    # log with every frame's lines, and its table of seconds per frame.
+    block = "000000-000004"
+    assert (tmp_path / f"results/tiny/benchmarks/track/{block}.tsv").is_file()
+    log = (tmp_path / f"results/tiny/logs/track/{block}.log").read_text()
     for f in range(1, FRAMES):
-        assert (tmp_path / f"results/tiny/benchmarks/track/{f:06d}.tsv").is_file()
-        assert "track frame" in (tmp_path / f"results/tiny/logs/track/{f:06d}.log").read_text()
+        assert f"track frame {f}:" in log
+    timing = pd.read_csv(tmp_path / f"results/tiny/timing/track_{block}.tsv", sep="\t")
+    assert list(timing["frame"]) == list(range(FRAMES)) and timing["seconds"].gt(0).all()
     summary = json.loads((tmp_path / "results/tiny/eval/summary.json").read_text())
     assert summary["frames"] == FRAMES and summary["status"]["reference"] == 1
     # Measured over the 4 tracked frames: joints 1.2 mm, surface 0.9 mm, overlap 1.1 %
@@ -79,7 +85,6 @@ def test_tiny_synthetic_run(tmp_path: Path):
     reference = load_targets(tmp_path / "results" / "tiny" / "targets" / "000000.npz")
     np.testing.assert_array_equal(reference["points"], model.vertices)
     np.testing.assert_array_equal(reference["part"], model.labels)
-    log = (tmp_path / "results" / "tiny" / "logs" / "track" / "000002.log").read_text()
     assert "partition frame 2:" in log and "frame 2: partition" in log
     metrics = pd.read_csv(tmp_path / "results/tiny/eval/metrics.csv")
     assert len(metrics) == FRAMES and list(metrics.columns[:2]) == ["frame", "status"]
@@ -158,9 +163,9 @@ def test_a_failing_check_stops_the_run_before_any_stage(tmp_path: Path):
 
 def test_a_corrected_silhouette_reruns_its_frame_and_what_follows(tmp_path: Path):
     data = recorded(tmp_path / "rec")
-    write_config(
-        tmp_path, {"datasets": {"rec": {"path": str(data)}}, "hull": {"voxel_size": 0.015}}
-    )
+    # Track jobs of two frames: frames 0-1, then 2-3.
+    config = {"datasets": {"rec": {"path": str(data)}}, "hull": {"voxel_size": 0.015}}
+    write_config(tmp_path, {**config, "workflow": {"chain_frames": 2}})
     assert snakemake(tmp_path).returncode == 0
     assert planned_outputs(tmp_path) == set()
     changed = sorted((data / "silhouettes").iterdir())[2] / "000002.png"
@@ -263,7 +268,7 @@ def test_interrupted_run_resumes(tmp_path: Path):
         time.sleep(0.2)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    done = {p.name: p.stat().st_mtime_ns for p in fits.glob("*.npz")}
+    done = {p.name: p.stat().st_ino for p in fits.glob("*.npz")}
     assert "000005.npz" not in done
     # No half-written file is left looking complete: every NPZ present loads.
     from perfcap.fit import load_fit
@@ -274,10 +279,16 @@ def test_interrupted_run_resumes(tmp_path: Path):
     assert snakemake(tmp_path, "--unlock").returncode == 0
     rerun = snakemake(tmp_path)
     assert rerun.returncode == 0, rerun.stderr[-3000:]
-    after = {p.name: p.stat().st_mtime_ns for p in fits.glob("*.npz")}
+    after = {p.name: p.stat().st_ino for p in fits.glob("*.npz")}
     assert set(after) == {f"{f:06d}.npz" for f in range(6)}
+    # The six frames are one track job: Snakemake reran it, and it took back the frames
+    # finished before the kill (the same files, not fitted again: a fit is written to a
+    # new file and renamed).
     kept = [name for name in done if after[name] == done[name]]
     assert "000000.npz" in kept and "000001.npz" in kept
+    log = (tmp_path / "results/small/logs/track/000000-000005.log").read_text()
+    assert "frame 1: taken back from the interrupted run" in log
+    assert not (tmp_path / "results/small/.resume").exists()
     assert (tmp_path / "results" / "small" / "eval" / "summary.json").is_file()
 
 
@@ -319,7 +330,6 @@ def test_slurm_profile_dry_run(tmp_path: Path):
         pytest.skip("snakemake-executor-plugin-slurm is not installed")
     profile = yaml.safe_load((REPO / "workflow/profiles/slurm/profile.yaml").read_text())
     assert profile["executor"] == "slurm" and profile["slurm-status-command"] == "squeue"
-    assert profile["set-resources"]["track"]["runtime"] <= 10
     write_config(tmp_path, {"datasets": {"mini": {"synth": {"frames": 3, "cameras": 4}}}})
     dry = subprocess.run(
         [

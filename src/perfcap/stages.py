@@ -7,6 +7,7 @@ section of the dataset (see :func:`perfcap.config.stage_params`).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import time
@@ -543,6 +544,158 @@ def run_frame(
     return status
 
 
+def run_chain(
+    model: PathLike,
+    frames: Sequence[int],
+    partition: dict,
+    track: dict,
+    out_targets: Sequence[PathLike],
+    out_npz: Sequence[PathLike],
+    out_ply: Sequence[PathLike],
+    out_timing: PathLike,
+    hulls: Sequence[PathLike],
+    previous: PathLike | None = None,
+    before_previous: PathLike | None = None,
+    dataset: dict | None = None,
+    register: dict | None = None,
+    journal: PathLike | None = None,
+) -> list[str]:
+    """Workflow job ``track``: a block of consecutive frames, each as :func:`run_frame`.
+
+    Every frame starts from the fit written just before it, so the files and figures are
+    those of one job per frame; the process start and the imports are paid once per block
+    (about 0.5 s a frame on the chain, which every later frame waits for).
+
+    Parameters
+    ----------
+    model : path-like
+        The prepared model.
+    frames : sequence of int
+        The block's frames, in order.
+    partition, track, dataset, register : dict
+        As :func:`run_frame`.
+    out_targets, out_npz, out_ply : sequence of path-like
+        Each frame's partition, fit and mesh (one per frame).
+    out_timing : path-like
+        A TSV of each frame's ``frame``, ``status`` and ``seconds`` (its partition and fit).
+    hulls : sequence of path-like
+        The hull of each frame that has a previous fit (all frames but a first frame
+        without ``previous``, which is the reference: its fit is the model).
+    previous, before_previous : path-like, optional
+        The fits of the two frames before the block.
+    journal : path-like, optional
+        A folder where each finished frame is kept (hard links) until the block ends: a
+        rerun of an interrupted block takes back the frames whose inputs and parameters
+        are unchanged instead of fitting them again.
+
+    Returns
+    -------
+    list of str
+        Each frame's fit status.
+    """
+    n = len(frames)
+    hulls = list(hulls) if previous is not None else [None, *hulls]
+    if not (len(out_targets) == len(out_npz) == len(out_ply) == len(hulls) == n):
+        raise InputError(
+            f"track frames {frames[0]}-{frames[-1]}: {n} frames but {len(hulls)} hulls and "
+            f"{len(out_npz)} outputs"
+        )
+    rows, statuses = [], []
+    for i, frame in enumerate(frames):
+        outputs = (out_targets[i], out_npz[i], out_ply[i])
+        start = time.perf_counter()
+        key = None
+        if journal is not None:
+            inputs = (model, previous, before_previous, hulls[i])
+            key = _journal_key(frame, inputs, (partition, track, dataset, register))
+        if key is not None and _restore(journal, frame, key, outputs):
+            from perfcap.fit import load_fit
+
+            status = str(load_fit(out_npz[i])["status"])
+            logger.info("frame %d: taken back from the interrupted run (%s)", frame, journal)
+        else:
+            status = run_frame(
+                model,
+                frame,
+                partition,
+                track,
+                *outputs,
+                previous=previous,
+                hull=hulls[i],
+                before_previous=before_previous,
+                dataset=dataset,
+                register=register,
+            )
+            if key is not None:
+                _keep(journal, frame, key, outputs)
+        rows.append(f"{frame}\t{status}\t{time.perf_counter() - start:.4f}")
+        statuses.append(status)
+        before_previous, previous = previous, out_npz[i]
+    from perfcap.io import atomic_output
+
+    with atomic_output(out_timing) as tmp:
+        tmp.write_text("frame\tstatus\tseconds\n" + "\n".join(rows) + "\n")
+    if journal is not None:
+        import shutil
+
+        shutil.rmtree(journal, ignore_errors=True)
+        with contextlib.suppress(OSError):
+            Path(journal).parent.rmdir()  # the last block's journal: no folder left
+    return statuses
+
+
+def _journal_key(frame: int, files: Sequence[PathLike | None], params: tuple) -> str:
+    """SHA-256 of a frame's input files and parameters: a kept frame is taken back only
+    if nothing it was made from changed."""
+    import hashlib
+    import json
+
+    digest = hashlib.sha256(json.dumps([frame, params], sort_keys=True, default=str).encode())
+    for path in files:
+        digest.update(b"-" if path is None else Path(path).read_bytes())
+    return digest.hexdigest()
+
+
+def _keep(journal: PathLike, frame: int, key: str, outputs: Sequence[PathLike]) -> None:
+    """Hard-link a finished frame's files into the journal (a copy where links fail)."""
+    import shutil
+
+    folder = Path(journal) / frame_name(frame)
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(parents=True)
+    for i, path in enumerate(outputs):
+        kept = folder / f"{i}{Path(path).suffix}"
+        try:
+            os.link(path, kept)
+        except OSError:
+            shutil.copyfile(path, kept)
+    # Written last: a frame without it was not kept whole.
+    (folder / "key").write_text(key)
+
+
+def _restore(journal: PathLike, frame: int, key: str, outputs: Sequence[PathLike]) -> bool:
+    """Put a kept frame's files back in place if its key matches; False otherwise."""
+    import shutil
+
+    folder = Path(journal) / frame_name(frame)
+    try:
+        if (folder / "key").read_text() != key:
+            return False
+    except OSError:
+        return False
+    for i, path in enumerate(outputs):
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).unlink(missing_ok=True)
+        kept = folder / f"{i}{Path(path).suffix}"
+        try:
+            os.link(kept, path)
+        except OSError:
+            shutil.copyfile(kept, path)
+        # Newer than the inputs, as a file made now would be (Snakemake compares times).
+        os.utime(path)
+    return True
+
+
 def _fit_targets(method: str, targets: PathLike | None, hull: PathLike | None):
     from perfcap.track import partitioned_targets, unrestricted_targets
 
@@ -855,8 +1008,8 @@ def run_evaluate_frame(
 ):
     """Stage ``evaluate_frame``: one frame's metrics as a JSON object.
 
-    ``timing`` is the frame's track job's Snakemake benchmark file: its wall-clock
-    seconds become ``track_seconds``.
+    ``timing`` is the table of seconds per frame of the frame's track job
+    (:func:`run_chain`): its row becomes ``track_seconds``.
 
     With ``targets`` and ground-truth meshes with per-vertex parts, the partition's
     quality is added (``part_accuracy``, ``phantom_fraction``, ``phantom_recall``,
@@ -875,7 +1028,7 @@ def run_evaluate_frame(
     truth = read_mesh(mesh_path)[:2] if mesh_path is not None else None
     fitted = load_fit(fit, tm.n_vertices)
     held = tuple(spec.get("holdout") or ())
-    seconds = benchmark_seconds(timing) if timing is not None else float("nan")
+    seconds = frame_seconds(timing, frame) if timing is not None else float("nan")
     row = evaluate_frame(
         dataset, frame, fitted, tm.faces, truth, holdout=held, track_seconds=seconds
     )
@@ -895,14 +1048,18 @@ def run_evaluate_frame(
     logger.info("evaluate frame %d: overlap %.2f%%", frame, row["overlap_pct"])
 
 
-def benchmark_seconds(path: PathLike) -> float:
-    """Wall-clock seconds of one job from its Snakemake ``benchmark:`` TSV file."""
+def frame_seconds(path: PathLike, frame: int) -> float:
+    """A frame's seconds (its partition and fit) from a track job's timing table."""
     import pandas as pd
 
     try:
-        return float(pd.read_csv(path, sep="\t")["s"].iloc[0])
-    except (OSError, KeyError, IndexError, ValueError, pd.errors.ParserError) as exc:
-        raise InputError(f"{path}: unreadable benchmark file ({exc})") from None
+        table = pd.read_csv(path, sep="\t")
+        rows = table.loc[table["frame"] == frame, "seconds"]
+    except (OSError, KeyError, ValueError, pd.errors.ParserError) as exc:
+        raise InputError(f"{path}: unreadable timing table ({exc})") from None
+    if len(rows) != 1:
+        raise InputError(f"{path}: no timing of frame {frame}")
+    return float(rows.iloc[0])
 
 
 def stage_seconds(benchmark_files: list[PathLike]) -> dict[str, dict[str, float]]:

@@ -185,7 +185,11 @@ def checks(wildcards, frames=()):
     skips the other rerun reasons of a job below a rerun one that it reaches by ancient
     inputs alone (snakemake 9 dag.update_needrun masks it).
     """
-    ds = wildcards.ds
+    return dataset_checks(wildcards.ds, frames)
+
+
+def dataset_checks(ds, frames=()):
+    """:func:`checks` of dataset ``ds``."""
     own = [f"results/{ds}/check/dataset.txt"]
     own += [f"results/{ds}/check/{frame_name(f)}.txt" for f in frames]
     return {"own_checks": own, "dataset_check": ancient(f"results/{ds}/check.txt")}
@@ -199,7 +203,11 @@ def frame_checks(wildcards):
 def dataset_spec(wildcards):
     """Where and how a script opens the dataset, and the views held out of the fit (a
     change of them reruns every stage that reads the dataset)."""
-    ds = wildcards.ds
+    return spec_of(wildcards.ds)
+
+
+def spec_of(ds):
+    """:func:`dataset_spec` of dataset ``ds``."""
     entry = config["datasets"][ds]
     return {
         "path": dataset_dir(ds),
@@ -277,14 +285,16 @@ def model_params(wildcards):
     return stage_params(config, wildcards.ds, "model", CONFIG_SCHEMA)
 
 
+def hull_priority(wildcards):
+    """Hulls in frame order (priority between 1 and 2, the track jobs' being 2): the
+    chain's first block starts as soon as its own hulls exist, not after most of them."""
+    index = dataset_frames(wildcards.ds).index(int(wildcards.frame))
+    return 1 + 1 / (2 + index)
+
+
 def hull_params(wildcards):
     """Effective hull parameters of a dataset."""
     return stage_params(config, wildcards.ds, "hull", CONFIG_SCHEMA)
-
-
-def partition_params(wildcards):
-    """Effective partition parameters of a dataset."""
-    return stage_params(config, wildcards.ds, "partition", CONFIG_SCHEMA)
 
 
 def track_params(wildcards):
@@ -304,29 +314,81 @@ def fit_path(ds, frame):
     return f"results/{ds}/fit/{frame_name(frame)}.npz"
 
 
-def previous_fit(wildcards):
-    """The fit that frame f starts from (f-1), or None for the first frame."""
-    prev = frame_before(wildcards.ds, wildcards.frame)
-    return None if prev is None else fit_path(wildcards.ds, prev)
+def chain_blocks(ds):
+    """The dataset's frames cut into blocks of ``workflow.chain_frames`` consecutive
+    frames, one track job each."""
+    frames = dataset_frames(ds)
+    size = stage_params(config, ds, "workflow", CONFIG_SCHEMA)["chain_frames"]
+    return [tuple(frames[i : i + size]) for i in range(0, len(frames), size)]
 
 
-def track_inputs(wildcards):
-    """The model, and after the first frame: fit f-1 (the partition's training data),
-    fit f-2 (its motion allowance and the tracker's velocity), hull f and the dataset
-    (the silhouette term reads the silhouettes)."""
-    ds, frame = wildcards.ds, wildcards.frame
+def block_name(block):
+    """``<first>-<last>`` of a block, as 6-digit frame names."""
+    return f"{frame_name(block[0])}-{frame_name(block[-1])}"
+
+
+def block_of(ds, frame):
+    """The block holding ``frame``."""
+    return next(b for b in chain_blocks(ds) if int(frame) in b)
+
+
+def chain_rule(ds, block):
+    """A block's rule name, ``track_<dataset>_<first>_<last>``."""
+    name = re.sub(r"\W", "_", ds)
+    return f"track_{name}_{block[0]}_{block[-1]}"
+
+
+def chain_inputs(ds, block):
+    """The model; the fits of the two frames before the block (the first frame's
+    partition trains on f-1 and takes its motion allowance and the tracker's velocity
+    from f-2); each tracked frame's hull, silhouettes (the silhouette term) and checks.
+    The dataset's first frame is the reference: its fit is the model."""
     inputs = {"model": f"results/{ds}/model.npz"}
-    prev = previous_fit(wildcards)
-    if prev is None:
-        return inputs
-    inputs["dataset"] = frame_input(wildcards)
-    inputs.update(frame_checks(wildcards))
-    inputs["previous"] = prev
-    before = frame_before(ds, frame, 2)
+    previous, before = frame_before(ds, block[0]), frame_before(ds, block[0], 2)
+    if previous is not None:
+        inputs["previous"] = fit_path(ds, previous)
     if before is not None:
         inputs["before_previous"] = fit_path(ds, before)
-    inputs["hull"] = f"results/{ds}/hull/{frame}.ply"
+    tracked = [f for f in block if frame_before(ds, f) is not None]
+    inputs["hulls"] = [f"results/{ds}/hull/{frame_name(f)}.ply" for f in tracked]
+    if tracked:
+        inputs["dataset"] = recorded_files(ds, tracked)
+        inputs.update(dataset_checks(ds, tracked))
     return inputs
+
+
+def chain_outputs(ds, block):
+    """Each frame's partition, fit and mesh, and the block's per-frame timing table."""
+    names = [frame_name(f) for f in block]
+    return {
+        "targets": [f"results/{ds}/targets/{f}.npz" for f in names],
+        "npz": [f"results/{ds}/fit/{f}.npz" for f in names],
+        "ply": [f"results/{ds}/fit/{f}.ply" for f in names],
+        "timing": chain_timing(ds, block),
+    }
+
+
+def chain_params(ds, block):
+    """The block's frames, the dataset and the partition, tracking and registration
+    parameters; the folder keeping finished frames until the block ends."""
+    return {
+        "frames": list(block),
+        "dataset": spec_of(ds),
+        "partition": stage_params(config, ds, "partition", CONFIG_SCHEMA),
+        "track": stage_params(config, ds, "track", CONFIG_SCHEMA),
+        "register": stage_params(config, ds, "register", CONFIG_SCHEMA),
+        "journal": f"results/{ds}/.resume/track_{block_name(block)}",
+    }
+
+
+def chain_timing(ds, block):
+    """The block's table of seconds per frame."""
+    return f"results/{ds}/timing/track_{block_name(block)}.tsv"
+
+
+def chain_minutes(block):
+    """A block's time limit on a cluster: a minute a frame (a frame takes seconds)."""
+    return max(5, len(block))
 
 
 def fits(ds):
@@ -338,8 +400,8 @@ def evaluate_frame_inputs(wildcards):
     """A frame's fit and the model (and the synthetic dataset, if any)."""
     ds = wildcards.ds
     inputs = {"fit": fit_path(ds, wildcards.frame), "model": f"results/{ds}/model.npz"}
-    # The track job's wall-clock time (fits store none, so they are reproducible).
-    inputs["timing"] = f"results/{ds}/benchmarks/track/{wildcards.frame}.tsv"
+    # The frame's seconds in its track job (fits store none, so they are reproducible).
+    inputs["timing"] = chain_timing(ds, block_of(ds, wildcards.frame))
     inputs["dataset"] = frame_input(wildcards)
     inputs.update(frame_checks(wildcards))
     first = frame_before(ds, wildcards.frame) is None
@@ -360,7 +422,7 @@ def stage_benchmarks(wildcards):
     files = [f"results/{ds}/benchmarks/model.tsv"]
     if not has_own_model(ds):
         files.append(f"results/{ds}/benchmarks/register.tsv")
-    files += [f"results/{ds}/benchmarks/track/{f}.tsv" for f in names]
+    files += [f"results/{ds}/benchmarks/track/{block_name(b)}.tsv" for b in chain_blocks(ds)]
     files += [f"results/{ds}/benchmarks/hull/{f}.tsv" for f in names[1:]]
     if is_synthetic(ds):
         files.append(f"results/{ds}/benchmarks/synth.tsv")

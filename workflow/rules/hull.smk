@@ -7,8 +7,8 @@ rule hull:
         dataset=frame_input,
     output:
         "results/{ds}/hull/{frame}.ply",
-    # Hulls feed the chain; evaluations and plots can wait.
-    priority: 1
+    # Hulls feed the chain, in frame order; evaluations and plots can wait.
+    priority: hull_priority
     params:
         dataset=dataset_spec,
         hull=hull_params,

@@ -1,28 +1,37 @@
 # Tracking: frame f starts from the fit of frame f-1 (the first frame is the model).
-# One job per frame sorts the hull's points into body parts (the partition, trained on
-# fit f-1) and fits the model to them: every frame waits for the previous fit, and a
-# second job per frame would pay a process start and the imports again on that chain.
+# For each frame, the hull's points are sorted into body parts (the partition, trained
+# on fit f-1) and the model is fitted to them. Every frame waits for the previous fit,
+# so a job per frame would pay a process start and the imports (about 0.5 s) on that
+# chain at every frame: one job tracks a block of `workflow.chain_frames` frames, still
+# writing each frame's files, and the blocks follow one another. One rule per block,
+# named track_<dataset>_<first>_<last>: a rule's output files are fixed patterns, and a
+# block's frames are known only from the dataset.
 
+for ds in DATASETS:
+    for block in chain_blocks(ds):
 
-rule track:
-    input:
-        unpack(track_inputs),
-    output:
-        targets="results/{ds}/targets/{frame}.npz",
-        npz="results/{ds}/fit/{frame}.npz",
-        ply="results/{ds}/fit/{frame}.ply",
-    # The chain is the critical path: schedule it before free jobs.
-    priority: 2
-    params:
-        dataset=dataset_spec,
-        partition=partition_params,
-        track=track_params,
-        register=register_params,
-    log:
-        "results/{ds}/logs/track/{frame}.log",
-    benchmark:
-        "results/{ds}/benchmarks/track/{frame}.tsv"
-    conda:
-        "../envs/perfcap.yaml"
-    script:
-        "../../scripts/track.py"
+        rule:
+            name:
+                chain_rule(ds, block)
+            input:
+                **chain_inputs(ds, block),
+            output:
+                **chain_outputs(ds, block),
+            # The chain is the critical path: schedule it before free jobs.
+            priority: 2
+            # On a cluster, the whole chain is one submission (its jobs follow one
+            # another anyway); locally, groups change nothing.
+            group:
+                "chain"
+            resources:
+                runtime=chain_minutes(block),
+            params:
+                **chain_params(ds, block),
+            log:
+                f"results/{ds}/logs/track/{block_name(block)}.log",
+            benchmark:
+                f"results/{ds}/benchmarks/track/{block_name(block)}.tsv"
+            conda:
+                "../envs/perfcap.yaml"
+            script:
+                "../../scripts/track.py"

@@ -128,6 +128,11 @@ $defs:
         items: {type: number, minimum: 0, maximum: 1}
         minItems: 3
         maxItems: 3
+  workflow:
+    type: object
+    additionalProperties: false
+    properties:
+      chain_frames: {type: integer, minimum: 1}
   evaluate:
     type: object
     additionalProperties: false
@@ -381,6 +386,11 @@ properties:
       smoothness: 4.0
       max_overlap: 25.0
       seed: 0
+  workflow:
+    $ref: "#/$defs/workflow"
+    description: how Snakemake runs the stages
+    default:
+      chain_frames: 10
   evaluate:
     $ref: "#/$defs/evaluate"
     description: evaluation settings

@@ -19,16 +19,11 @@ slurm-status-command: squeue
 # dependency level: a 5-frame run took 242 s with it, 112 s with 10). With squeue, the
 # cluster's MinJobAge must be at least 3x this value.
 slurm-init-seconds-before-status-checks: 10
-# A grouped chain asks SLURM for the sum of its jobs' runtimes (5 jobs x 30 min = 2.5 h
-# for 5 frames, days for 175 frames, which pends forever above a partition's MaxTime).
-# A frame's track job (partition + fit) takes seconds: keep the per-frame limit small.
-set-resources:
-  track:
-    runtime: 5
-# Each frame's track job depends on the previous fit, so submitting them one by one pays
-# the queue latency per frame. Grouping the chain submits one job per dataset for every
-# frame's track job (hulls and evaluations stay separate, in parallel).
-groups:
-  - track=chain
+# The track jobs (a block of `workflow.chain_frames` frames each) follow one another:
+# their rules put them in one group, "chain", so that the whole chain is one submission
+# instead of paying the queue's latency per block (hulls and evaluations stay separate,
+# in parallel). A group asks SLURM for the sum of its jobs' runtimes: each block asks a
+# minute a frame (at least 5), so keep the partition's MaxTime above the frames' count
+# in minutes.
 group-components:
   - chain=1000

@@ -165,3 +165,79 @@ def test_first_tracked_frame_keeps_points_far_from_the_reference(chain: Path, tm
     dropped_later = np.count_nonzero(load_targets(later)["part"] < 0)
     assert dropped_first == 0
     assert dropped_later > 0.5 * len(hull.vertices)
+
+
+def test_a_block_killed_midway_takes_back_its_finished_frames(chain: Path, tmp_path, monkeypatch):
+    """`run_chain` (a track job over a block of frames): interrupted at frame 2, the rerun
+    fits frame 2 only and gives the uninterrupted run's files, bit for bit; with a changed
+    parameter nothing is taken back."""
+    from perfcap import stages
+    from perfcap.config import section_defaults
+
+    cwd = os.getcwd()
+    os.chdir(chain.parents[1])
+    try:
+        assert main(["hull", "ds", "--frame", "2", "--set", "voxel_size=0.015"]) == 0
+    finally:
+        os.chdir(cwd)
+    spec = {"path": str(chain.parents[1] / "ds"), "format": "native", "frames": [0, 2]}
+    spec.update(holdout=[], up=None, fps=None, missing_views=None, video=None)
+    frames = [0, 1, 2]
+
+    def run(out: Path, track: dict, journal: Path | None) -> list[str]:
+        names = [f"{f:06d}" for f in frames]
+        return stages.run_chain(
+            chain / "model.npz",
+            frames,
+            section_defaults("partition"),
+            track,
+            [out / f"targets/{n}.npz" for n in names],
+            [out / f"fit/{n}.npz" for n in names],
+            [out / f"fit/{n}.ply" for n in names],
+            out / "timing.tsv",
+            hulls=[chain / "hull/000001.ply", chain / "hull/000002.ply"],
+            dataset=spec,
+            register=section_defaults("register"),
+            journal=journal,
+        )
+
+    track = section_defaults("track")
+    whole = run(tmp_path / "whole", track, None)
+    assert whole[0] == "reference" and set(whole[1:]) <= {"ok", "retried"}
+
+    fitted: list[int] = []
+    real = stages.run_frame
+
+    def interrupted(model, frame, *args, **kwargs):
+        if frame == 2:
+            raise KeyboardInterrupt
+        fitted.append(frame)
+        return real(model, frame, *args, **kwargs)
+
+    def counted(model, frame, *args, **kwargs):
+        fitted.append(frame)
+        return real(model, frame, *args, **kwargs)
+
+    out, journal = tmp_path / "killed", tmp_path / "resume" / "block"
+    monkeypatch.setattr(stages, "run_frame", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run(out, track, journal)
+    assert fitted == [0, 1] and not (out / "timing.tsv").exists()
+    for path in out.rglob("*.np[z]"):
+        path.unlink()  # Snakemake removes an interrupted job's outputs before its rerun
+    fitted.clear()
+    monkeypatch.setattr(stages, "run_frame", counted)
+    assert run(out, track, journal) == whole
+    assert fitted == [2]
+    for path in (tmp_path / "whole").rglob("*.np[z]"):
+        assert (out / path.relative_to(tmp_path / "whole")).read_bytes() == path.read_bytes()
+    assert not (tmp_path / "resume").exists()  # the journal is gone with the block
+
+    monkeypatch.setattr(stages, "run_frame", interrupted)
+    fitted.clear()
+    with pytest.raises(KeyboardInterrupt):
+        run(out, track, journal)
+    monkeypatch.setattr(stages, "run_frame", counted)
+    fitted.clear()
+    run(out, {**track, "lambda_r": 2.0}, journal)
+    assert fitted == [0, 1, 2]

@@ -26,7 +26,7 @@ CONFIG = {
 #: Every stage of a synthetic dataset with its model, in the order they first run.
 STAGES = (
     "synth",
-    "check_frame",
+    "check_frames",
     "hull",
     "model",
     "track",
@@ -51,8 +51,8 @@ def started(workdir: Path, stage: str) -> int:
     logs = sorted((workdir / ".snakemake" / "log").glob("*.snakemake.log"))
     if not logs:
         return 0
-    # Track rules are named per block of frames: track_<dataset>_<first>_<last>.
-    name = rf"{stage}_\w+" if stage == "track" else stage
+    # Frame checks and track jobs have a rule per block of frames (<stage>_<dataset>_...).
+    name = rf"{stage}_\w+" if stage in ("check_frames", "track") else stage
     return len(re.findall(rf"^(?:local)?rule {name}:$", logs[-1].read_text(), re.MULTILINE))
 
 

@@ -173,8 +173,11 @@ def test_a_corrected_silhouette_reruns_its_frame_and_what_follows(tmp_path: Path
     image[0, 0] = 255 - image[0, 0]
     cv2.imwrite(str(changed), image)
     planned = planned_outputs(tmp_path)
+    # Frame 2's block (frames 2-3) is checked again: its hulls and what follows rerun.
     hulls = {o for o in planned if "/hull/" in o}
-    assert hulls == {"results/rec/hull/000002.ply"}
+    assert hulls == {"results/rec/hull/000002.ply", "results/rec/hull/000003.ply"}
+    checked = {o for o in planned if "/check/0" in o}
+    assert checked == {"results/rec/check/000002.txt", "results/rec/check/000003.txt"}
     assert "results/rec/check.txt" in planned
     assert not any("model.npz" in o for o in planned)
     tracked = {
@@ -204,7 +207,7 @@ def test_missing_views_stop_the_dataset_or_are_skipped_without_losing_the_track(
     write_config(tmp_path, {"datasets": {"rec": {"path": str(data)}}})
     run = snakemake(tmp_path)
     assert run.returncode != 0
-    log = (tmp_path / "results/rec/logs/check/000003.log").read_text()
+    log = (tmp_path / "results/rec/logs/check/000000-000007.log").read_text()
     missing = views[3] / "000003.png"
     assert f"camera {views[3].name}, frame 3: {missing}: silhouette file not found" in log
     assert not (tmp_path / "results/rec/model.npz").exists()

@@ -166,9 +166,15 @@ def frame_input(wildcards):
     return recorded_files(wildcards.ds, [wildcards.frame])
 
 
-def checked_frame(wildcards):
-    """``[frame]`` of a frame check, as an integer."""
-    return [int(wildcards.frame)]
+def check_rule(ds, block):
+    """The rule name of a block's frame checks, ``check_frames_<dataset>_<first>_<last>``."""
+    name = re.sub(r"\W", "_", ds)
+    return f"check_frames_{name}_{block[0]}_{block[-1]}"
+
+
+def block_checks(ds, block):
+    """Each frame's check file of a block."""
+    return [f"results/{ds}/check/{frame_name(f)}.txt" for f in block]
 
 
 def frame_check_files(wildcards):

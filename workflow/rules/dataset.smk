@@ -1,8 +1,8 @@
 # Dataset validation, failing on any bad input before anything is made from it. Each
 # stage depends on the checks of the files it reads (the cameras and model; a frame's
-# silhouettes), so a corrected silhouette reruns that frame and what follows, nothing
-# else; and on the whole dataset's check as an ancient input, so one bad file stops
-# every stage of the dataset (the default profile keeps going past failed jobs).
+# silhouettes), so a corrected silhouette reruns its block of frames and what follows,
+# nothing else; and on the whole dataset's check as an ancient input, so one bad file
+# stops every stage of the dataset (the default profile keeps going past failed jobs).
 
 
 rule check_dataset:
@@ -23,23 +23,31 @@ rule check_dataset:
         "../../scripts/check.py"
 
 
-rule check_frame:
-    input:
-        frame_input,
-    output:
-        "results/{ds}/check/{frame}.txt",
-    priority: 10
-    params:
-        dataset=dataset_spec,
-        frames=checked_frame,
-    log:
-        "results/{ds}/logs/check/{frame}.log",
-    benchmark:
-        "results/{ds}/benchmarks/check/{frame}.tsv"
-    conda:
-        "../envs/perfcap.yaml"
-    script:
-        "../../scripts/check.py"
+# The frames' silhouettes, checked in the blocks the track jobs use (Python's start and
+# the imports cost more than reading a frame's silhouettes): a corrected silhouette
+# reruns its block's checks and hulls, and the tracking from that block on.
+for ds in DATASETS:
+    for block in chain_blocks(ds):
+
+        rule:
+            name:
+                check_rule(ds, block)
+            input:
+                recorded_files(ds, block),
+            output:
+                block_checks(ds, block),
+            priority: 10
+            params:
+                dataset=spec_of(ds),
+                frames=list(block),
+            log:
+                f"results/{ds}/logs/check/{block_name(block)}.log",
+            benchmark:
+                f"results/{ds}/benchmarks/check/{block_name(block)}.tsv"
+            conda:
+                "../envs/perfcap.yaml"
+            script:
+                "../../scripts/check.py"
 
 
 rule check:

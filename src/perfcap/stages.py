@@ -386,6 +386,7 @@ def run_partition(
     out: PathLike,
     dataset: dict | None = None,
     views: tuple | None = None,
+    loaded=None,
 ) -> None:
     """Stage ``partition``: classify one frame's hull points by body part.
 
@@ -410,6 +411,8 @@ def run_partition(
         explains nothing are never distance outliers (``partition.support``).
     views : (Dataset, masks), optional
         :func:`frame_views` of ``dataset`` if already read.
+    loaded : perfcap.model.TrackingModel, optional
+        ``model`` if already read (a track job over a block of frames reads it once).
     """
     from perfcap.fit import load_fit
     from perfcap.hull import read_hull
@@ -423,7 +426,7 @@ def run_partition(
         unexplained_support,
     )
 
-    tm = load_model(model)
+    tm = load_model(model) if loaded is None else loaded
     prev = load_fit(previous, tm.n_vertices)["vertices"]
     motion = None
     if before_previous is not None:
@@ -496,15 +499,18 @@ def run_frame(
     before_previous: PathLike | None = None,
     dataset: dict | None = None,
     register: dict | None = None,
+    loaded=None,
+    patches=None,
 ) -> str:
-    """Workflow job ``track``: one frame's partition and fit, in one process.
+    """One frame's partition and fit, in one process.
 
     Every frame waits for the previous frame's fit, so the two stages are one job: a
     process start and the imports are paid once per frame, not twice (the ``perfcap
     partition`` and ``perfcap track`` commands still run them apart). The targets are
     written first, then the fit. Parameters as :func:`run_partition` and
-    :func:`run_track`; the first frame (no ``previous``) writes the model's own vertices
-    as its targets (:func:`write_reference_targets`).
+    :func:`run_track` (``loaded`` and ``patches``: the model and its patch model if
+    already made); the first frame (no ``previous``) writes the model's own vertices as
+    its targets (:func:`write_reference_targets`).
 
     Returns
     -------
@@ -518,7 +524,16 @@ def run_frame(
         write_reference_targets(model, out_targets)
     else:
         run_partition(
-            hull, model, previous, before_previous, frame, partition, out_targets, dataset, views
+            hull,
+            model,
+            previous,
+            before_previous,
+            frame,
+            partition,
+            out_targets,
+            dataset,
+            views,
+            loaded=loaded,
         )
     parted = time.perf_counter()
     status = run_track(
@@ -534,6 +549,8 @@ def run_frame(
         dataset=dataset,
         register=register,
         views=views,
+        loaded=loaded,
+        patches=patches,
     )
     logger.info(
         "frame %d: partition %.2f s, track %.2f s",
@@ -600,6 +617,12 @@ def run_chain(
             f"track frames {frames[0]}-{frames[-1]}: {n} frames but {len(hulls)} hulls and "
             f"{len(out_npz)} outputs"
         )
+    from perfcap.model import load_model
+    from perfcap.track import patch_model
+
+    # Read once for the block: the same model (and patch model) for every frame.
+    loaded = load_model(model)
+    patches = patch_model(loaded) if track["method"] != "articulated_icp" else None
     rows, statuses = [], []
     for i, frame in enumerate(frames):
         outputs = (out_targets[i], out_npz[i], out_ply[i])
@@ -625,6 +648,8 @@ def run_chain(
                 before_previous=before_previous,
                 dataset=dataset,
                 register=register,
+                loaded=loaded,
+                patches=patches,
             )
             if key is not None:
                 _keep(journal, frame, key, outputs)
@@ -772,6 +797,8 @@ def run_track(
     dataset: dict | None = None,
     register: dict | None = None,
     views: tuple | None = None,
+    loaded=None,
+    patches=None,
 ) -> str:
     """Stage ``track``: fit one frame from the previous fit; the first frame is the model.
 
@@ -801,6 +828,10 @@ def run_track(
         which also needs ``hull`` and ``dataset``).
     views : (Dataset, masks), optional
         :func:`frame_views` of ``dataset`` if already read.
+    loaded : perfcap.model.TrackingModel, optional
+        ``model`` if already read.
+    patches : perfcap.track.PatchModel, optional
+        ``patch_model(loaded)`` if already made (it is the same for every frame).
 
     Returns
     -------
@@ -811,7 +842,7 @@ def run_track(
     from perfcap.model import load_model
     from perfcap.track import TrackOptions, TrackState, patch_model, track_frame
 
-    tm = load_model(model)
+    tm = load_model(model) if loaded is None else loaded
     opts = TrackOptions(**params)
     Np = tm.n_patches
     if previous is None:
@@ -846,7 +877,7 @@ def run_track(
     if opts.method == "articulated_icp":
         result = track_articulated(tm, prev, tg, opts)
     else:
-        pm = patch_model(tm)
+        pm = patch_model(tm) if patches is None else patches
         prior = None
         if before_previous is not None:
             older = load_fit(before_previous, tm.n_vertices)

@@ -170,3 +170,4 @@ evaluate:
 # How Snakemake runs the stages (config/README.md, `workflow`).
 workflow:
   chain_frames: 10
+  chain_group: null

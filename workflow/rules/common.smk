@@ -320,6 +320,7 @@ def fit_path(ds, frame):
     return f"results/{ds}/fit/{frame_name(frame)}.npz"
 
 
+@cache
 def chain_blocks(ds):
     """The dataset's frames cut into blocks of ``workflow.chain_frames`` consecutive
     frames, one track job each."""
@@ -335,7 +336,8 @@ def block_name(block):
 
 def block_of(ds, frame):
     """The block holding ``frame``."""
-    return next(b for b in chain_blocks(ds) if int(frame) in b)
+    index = dataset_frames(ds).index(int(frame))
+    return chain_blocks(ds)[index // len(chain_blocks(ds)[0])]
 
 
 def chain_rule(ds, block):
@@ -390,6 +392,11 @@ def chain_params(ds, block):
 def chain_timing(ds, block):
     """The block's table of seconds per frame."""
     return f"results/{ds}/timing/track_{block_name(block)}.tsv"
+
+
+def chain_group(ds):
+    """The group of a dataset's track jobs (``workflow.chain_group``; None: no group)."""
+    return stage_params(config, ds, "workflow", CONFIG_SCHEMA)["chain_group"]
 
 
 def chain_minutes(block):

@@ -19,10 +19,11 @@ for ds in DATASETS:
                 **chain_outputs(ds, block),
             # The chain is the critical path: schedule it before free jobs.
             priority: 2
-            # On a cluster, the whole chain is one submission (its jobs follow one
-            # another anyway); locally, groups change nothing.
+            # On a cluster (the SLURM profile sets workflow.chain_group), the whole chain
+            # is one submission: its jobs follow one another anyway. None locally, where
+            # Snakemake runs groups' jobs apart but checks a group's paths over the DAG.
             group:
-                "chain"
+                chain_group(ds)
             resources:
                 runtime=chain_minutes(block),
             params:

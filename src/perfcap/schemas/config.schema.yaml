@@ -133,6 +133,7 @@ $defs:
     additionalProperties: false
     properties:
       chain_frames: {type: integer, minimum: 1}
+      chain_group: {type: [string, "null"], minLength: 1}
   evaluate:
     type: object
     additionalProperties: false
@@ -391,6 +392,7 @@ properties:
     description: how Snakemake runs the stages
     default:
       chain_frames: 10
+      chain_group: null
   evaluate:
     $ref: "#/$defs/evaluate"
     description: evaluation settings

@@ -20,10 +20,12 @@ slurm-status-command: squeue
 # cluster's MinJobAge must be at least 3x this value.
 slurm-init-seconds-before-status-checks: 10
 # The track jobs (a block of `workflow.chain_frames` frames each) follow one another:
-# their rules put them in one group, "chain", so that the whole chain is one submission
-# instead of paying the queue's latency per block (hulls and evaluations stay separate,
-# in parallel). A group asks SLURM for the sum of its jobs' runtimes: each block asks a
-# minute a frame (at least 5), so keep the partition's MaxTime above the frames' count
-# in minutes.
+# `workflow.chain_group` puts them in one group, "chain", so that the whole chain is one
+# submission instead of paying the queue's latency per block (hulls and evaluations stay
+# separate, in parallel).
+# A group asks SLURM for the sum of its jobs' runtimes: each block asks a minute a frame
+# (at least 5), so keep the partition's MaxTime above the frames' count in minutes.
+config:
+  - "workflow={chain_group: chain}"
 group-components:
   - chain=1000

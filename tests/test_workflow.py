@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -427,3 +428,28 @@ def test_the_real_crane_tracks_from_calibration_and_silhouettes_alone(tmp_path: 
     assert metrics["holdout_overlap"]["mean"] < 10.0
     registered = json.loads((tmp_path / "results/crane/model/register.json").read_text())
     assert registered["mean_overlap_pct"] < 4.5
+
+
+def test_track_and_check_jobs_cover_the_frames_in_blocks(tmp_path: Path):
+    """workflow.chain_frames cuts 25 frames into blocks of 10, 10 and 5 (a check job and a
+    track job each); 1 gives a job per frame. No group locally (workflow.chain_group)."""
+
+    def planned(chain: int) -> tuple[list[str], str]:
+        config = {"datasets": {"long": {"synth": {"frames": 25}}}, "workflow": {}}
+        config["workflow"]["chain_frames"] = chain
+        write_config(tmp_path, config)
+        dry = snakemake(tmp_path, "-n")
+        assert dry.returncode == 0, dry.stderr[-2000:]
+        text = dry.stdout + dry.stderr
+        return sorted(set(re.findall(r"^\s*rule (track_\w+|check_frames_\w+):", text, re.M))), text
+
+    rules, text = planned(10)
+    blocks = ("0_9", "10_19", "20_24")
+    assert rules == sorted(
+        [f"check_frames_long_{b}" for b in blocks] + [f"track_long_{b}" for b in blocks]
+    )
+    assert "Group job" not in text
+    rules, _ = planned(1)
+    assert sorted(r for r in rules if r.startswith("track_")) == sorted(
+        f"track_long_{f}_{f}" for f in range(25)
+    )

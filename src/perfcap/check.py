@@ -63,7 +63,7 @@ def check_dataset(
         The frames whose silhouettes are read. Default: all, with the cameras, the model
         and the ground truth; ``[]``: no frame, only the cameras, the model and the ground
         truth; a list of frames: their silhouettes only. The workflow checks each frame
-        apart, so that a corrected silhouette reruns only its frame.
+        of a block apart and writes one check per frame.
 
     Returns
     -------
@@ -71,7 +71,7 @@ def check_dataset(
     """
     report = CheckReport()
     # A frame's check reads its silhouettes only: the model and ground truth are the
-    # dataset's check (the workflow runs one per frame, and a model check costs ~1 s).
+    # dataset's check (the workflow checks every frame, and a model check costs ~1 s).
     whole = frames is None or not len(frames)
     if whole:
         # A recording's takes and plates, checked with the cameras.

@@ -52,7 +52,7 @@ about 0.2 s per frame, 40k vertices for the crane subject.
 Bounding volume
 ---------------
 Unless a ``box`` is given, it is the bounding box of the intersection of the cones
-through the views' silhouette bounding boxes (a linear programme per axis). With
+through the views' silhouette bounding boxes (the extent of the polytope's vertices). With
 ``no_vote``, a side of a silhouette's bounding box that touches the image border does
 not constrain (the subject may continue outside that view), and an empty silhouette
 constrains nothing. With a tolerance ``k``, the box is the union over the subsets of
@@ -890,7 +890,7 @@ def automatic_box(
     if size <= 0:
         return bounds
     if size >= 2 and comb(n, 2) < comb(n, size):
-        size = 2  # every point in `size` cones is in two of them: a superset, fewer LPs
+        size = 2  # every point in `size` cones is in two of them: a superset, fewer polytopes
     boxes = []
     for subset in itertools.combinations(range(n), size):
         A = np.vstack([cones[i][0] for i in subset])

@@ -8,6 +8,8 @@ section of the dataset (see :func:`perfcap.config.stage_params`).
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import json
 import logging
 import os
 import time
@@ -623,14 +625,17 @@ def run_chain(
     # Read once for the block: the same model (and patch model) for every frame.
     loaded = load_model(model)
     patches = patch_model(loaded) if track["method"] != "articulated_icp" else None
+    if journal is not None:
+        # The same model for every frame of the block: its digest once.
+        digest = hashlib.sha256(Path(model).read_bytes()).hexdigest()
+        settings = (digest, partition, track, dataset, register)
     rows, statuses = [], []
     for i, frame in enumerate(frames):
         outputs = (out_targets[i], out_npz[i], out_ply[i])
         start = time.perf_counter()
         key = None
         if journal is not None:
-            inputs = (model, previous, before_previous, hulls[i])
-            key = _journal_key(frame, inputs, (partition, track, dataset, register))
+            key = _journal_key(frame, (previous, before_previous, hulls[i]), settings)
         if key is not None and _restore(journal, frame, key, outputs):
             from perfcap.fit import load_fit
 
@@ -669,39 +674,40 @@ def run_chain(
     return statuses
 
 
-def _journal_key(frame: int, files: Sequence[PathLike | None], params: tuple) -> str:
-    """SHA-256 of a frame's input files and parameters: a kept frame is taken back only
-    if nothing it was made from changed."""
-    import hashlib
-    import json
-
-    digest = hashlib.sha256(json.dumps([frame, params], sort_keys=True, default=str).encode())
+def _journal_key(frame: int, files: Sequence[PathLike | None], settings: tuple) -> str:
+    """SHA-256 of a frame's input files and the block's settings (the model's digest and
+    the parameters): a kept frame is taken back only if nothing it was made from changed."""
+    digest = hashlib.sha256(json.dumps([frame, settings], sort_keys=True, default=str).encode())
     for path in files:
         digest.update(b"-" if path is None else Path(path).read_bytes())
     return digest.hexdigest()
 
 
+def _link_or_copy(source: PathLike, target: PathLike) -> None:
+    """Hard-link ``source`` to ``target`` (a copy where the file system has no links)."""
+    import shutil
+
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copyfile(source, target)
+
+
 def _keep(journal: PathLike, frame: int, key: str, outputs: Sequence[PathLike]) -> None:
-    """Hard-link a finished frame's files into the journal (a copy where links fail)."""
+    """Hard-link a finished frame's files into the journal."""
     import shutil
 
     folder = Path(journal) / frame_name(frame)
     shutil.rmtree(folder, ignore_errors=True)
     folder.mkdir(parents=True)
     for i, path in enumerate(outputs):
-        kept = folder / f"{i}{Path(path).suffix}"
-        try:
-            os.link(path, kept)
-        except OSError:
-            shutil.copyfile(path, kept)
+        _link_or_copy(path, folder / f"{i}{Path(path).suffix}")
     # Written last: a frame without it was not kept whole.
     (folder / "key").write_text(key)
 
 
 def _restore(journal: PathLike, frame: int, key: str, outputs: Sequence[PathLike]) -> bool:
     """Put a kept frame's files back in place if its key matches; False otherwise."""
-    import shutil
-
     folder = Path(journal) / frame_name(frame)
     try:
         if (folder / "key").read_text() != key:
@@ -711,11 +717,7 @@ def _restore(journal: PathLike, frame: int, key: str, outputs: Sequence[PathLike
     for i, path in enumerate(outputs):
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).unlink(missing_ok=True)
-        kept = folder / f"{i}{Path(path).suffix}"
-        try:
-            os.link(kept, path)
-        except OSError:
-            shutil.copyfile(kept, path)
+        _link_or_copy(folder / f"{i}{Path(path).suffix}", path)
         # Newer than the inputs, as a file made now would be (Snakemake compares times).
         os.utime(path)
     return True

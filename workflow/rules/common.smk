@@ -166,20 +166,26 @@ def frame_input(wildcards):
     return recorded_files(wildcards.ds, [wildcards.frame])
 
 
-def check_rule(ds, block):
-    """The rule name of a block's frame checks, ``check_frames_<dataset>_<first>_<last>``."""
+def check_file(ds, frame):
+    """A frame's check."""
+    return f"results/{ds}/check/{frame_name(int(frame))}.txt"
+
+
+def block_rule(stage, ds, block):
+    """The rule of a block of frames, ``<stage>_<dataset>_<first>_<last>`` (letters,
+    digits and underscores: a rule name)."""
     name = re.sub(r"\W", "_", ds)
-    return f"check_frames_{name}_{block[0]}_{block[-1]}"
+    return f"{stage}_{name}_{block[0]}_{block[-1]}"
 
 
 def block_checks(ds, block):
-    """Each frame's check file of a block."""
-    return [f"results/{ds}/check/{frame_name(f)}.txt" for f in block]
+    """Each frame's check of a block."""
+    return [check_file(ds, f) for f in block]
 
 
 def frame_check_files(wildcards):
     """Every frame's check."""
-    return [f"results/{wildcards.ds}/check/{f}.txt" for f in frame_names(wildcards.ds)]
+    return [check_file(wildcards.ds, f) for f in dataset_frames(wildcards.ds)]
 
 
 def checks(wildcards, frames=()):
@@ -196,8 +202,7 @@ def checks(wildcards, frames=()):
 
 def dataset_checks(ds, frames=()):
     """:func:`checks` of dataset ``ds``."""
-    own = [f"results/{ds}/check/dataset.txt"]
-    own += [f"results/{ds}/check/{frame_name(f)}.txt" for f in frames]
+    own = [f"results/{ds}/check/dataset.txt"] + [check_file(ds, f) for f in frames]
     return {"own_checks": own, "dataset_check": ancient(f"results/{ds}/check.txt")}
 
 
@@ -338,12 +343,6 @@ def block_of(ds, frame):
     """The block holding ``frame``."""
     index = dataset_frames(ds).index(int(frame))
     return chain_blocks(ds)[index // len(chain_blocks(ds)[0])]
-
-
-def chain_rule(ds, block):
-    """A block's rule name, ``track_<dataset>_<first>_<last>``."""
-    name = re.sub(r"\W", "_", ds)
-    return f"track_{name}_{block[0]}_{block[-1]}"
 
 
 def chain_inputs(ds, block):

@@ -31,7 +31,7 @@ for ds in DATASETS:
 
         rule:
             name:
-                check_rule(ds, block)
+                block_rule("check_frames", ds, block)
             input:
                 recorded_files(ds, block),
             output:

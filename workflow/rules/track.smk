@@ -12,7 +12,7 @@ for ds in DATASETS:
 
         rule:
             name:
-                chain_rule(ds, block)
+                block_rule("track", ds, block)
             input:
                 **chain_inputs(ds, block),
             output:

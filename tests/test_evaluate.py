@@ -75,3 +75,19 @@ def test_report_frames():
     assert report_frames(list(range(10))) == [1, 5, 9]
     assert report_frames([0, 1]) == [1]
     assert report_frames([7]) == [7]
+
+
+def test_a_frame_seconds_come_from_its_track_jobs_timing_table(tmp_path: Path):
+    from perfcap.errors import InputError
+    from perfcap.stages import frame_seconds
+
+    table = tmp_path / "track_000000-000002.tsv"
+    table.write_text("frame\tstatus\tseconds\n0\treference\t0.3\n1\tok\t0.61\n2\tok\t0.58\n")
+    assert frame_seconds(table, 1) == pytest.approx(0.61)
+    with pytest.raises(InputError, match=rf"^{table}: no timing of frame 5$"):
+        frame_seconds(table, 5)
+    table.write_text("s\th:m:s\n1.2\t0:00:01\n")  # a benchmark file, not a timing table
+    with pytest.raises(InputError, match=rf"^{table}: unreadable timing table \("):
+        frame_seconds(table, 1)
+    with pytest.raises(InputError, match="unreadable timing table"):
+        frame_seconds(tmp_path / "missing.tsv", 1)

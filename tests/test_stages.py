@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from perfcap.cli import main
+from perfcap.errors import InputError
 from perfcap.fit import load_fit
 from perfcap.hull import read_hull
 from perfcap.model import load_model
@@ -202,6 +203,17 @@ def test_a_block_killed_midway_takes_back_its_finished_frames(chain: Path, tmp_p
         )
 
     track = section_defaults("track")
+    with pytest.raises(InputError, match=r"^track frames 0-2: 3 frames but 2 hulls and 3 outputs$"):
+        stages.run_chain(
+            chain / "model.npz",
+            frames,
+            section_defaults("partition"),
+            track,
+            *[[tmp_path / f"x{i}.{e}" for i in frames] for e in ("npz", "npz", "ply")],
+            tmp_path / "t.tsv",
+            hulls=[chain / "hull/000001.ply"],
+            dataset=spec,
+        )
     whole = run(tmp_path / "whole", track, None)
     assert whole[0] == "reference" and set(whole[1:]) <= {"ok", "retried"}
 

@@ -253,3 +253,77 @@ def test_a_block_killed_midway_takes_back_its_finished_frames(chain: Path, tmp_p
     fitted.clear()
     run(out, {**track, "lambda_r": 2.0}, journal)
     assert fitted == [0, 1, 2]
+
+
+def test_a_block_reads_ahead_the_frame_it_fits_next(chain: Path, tmp_path):
+    """`run_chain` reads each frame's silhouettes and hull on a second thread while it fits
+    the frame before: its files are those of the frames fitted one by one (`run_frame`,
+    reading in turn), bit for bit; and a silhouette of frame 2 that cannot be read stops
+    the block at frame 2, naming the file, after frame 1 is written."""
+    import shutil
+
+    from perfcap import stages
+    from perfcap.config import section_defaults
+    from perfcap.dataset import open_dataset
+
+    cwd = os.getcwd()
+    os.chdir(chain.parents[1])
+    try:
+        assert main(["hull", "ds", "--frame", "2", "--set", "voxel_size=0.015"]) == 0
+    finally:
+        os.chdir(cwd)
+    data = tmp_path / "ds"
+    shutil.copytree(chain.parents[1] / "ds", data)
+    spec = {"path": str(data), "format": "native", "frames": [0, 2]}
+    spec.update(holdout=[], up=None, fps=None, missing_views=None, video=None)
+    partition, track = section_defaults("partition"), section_defaults("track")
+    hulls = [chain / "hull/000001.ply", chain / "hull/000002.ply"]
+    model, first = chain / "model.npz", chain / "fit/000000.npz"
+
+    def block(out: Path) -> list[str]:
+        return stages.run_chain(
+            model,
+            [1, 2],
+            partition,
+            track,
+            [out / f"t{f}.npz" for f in (1, 2)],
+            [out / f"f{f}.npz" for f in (1, 2)],
+            [out / f"f{f}.ply" for f in (1, 2)],
+            out / "timing.tsv",
+            hulls=hulls,
+            previous=first,
+            dataset=spec,
+            register=section_defaults("register"),
+        )
+
+    block(tmp_path / "block")
+    single = tmp_path / "single"
+    single.mkdir()
+    before = None
+    for frame, hull in zip((1, 2), hulls, strict=True):
+        previous = first if frame == 1 else single / "f1.npz"
+        stages.run_frame(
+            model,
+            frame,
+            partition,
+            track,
+            single / f"t{frame}.npz",
+            single / f"f{frame}.npz",
+            single / f"f{frame}.ply",
+            previous=previous,
+            hull=hull,
+            before_previous=before,
+            dataset=spec,
+            register=section_defaults("register"),
+        )
+        before = previous
+    for name in ("t1.npz", "f1.npz", "t2.npz", "f2.npz", "f2.ply"):
+        assert (tmp_path / "block" / name).read_bytes() == (single / name).read_bytes(), name
+
+    broken = open_dataset(data).silhouette_path(0, 2)
+    broken.write_bytes(b"not an image")
+    out = tmp_path / "broken"
+    with pytest.raises(InputError, match=rf"^{broken}") as error:
+        block(out)
+    assert "\n" not in str(error.value)
+    assert (out / "f1.npz").exists() and not (out / "t2.npz").exists()

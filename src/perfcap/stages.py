@@ -14,6 +14,8 @@ import logging
 import os
 import time
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -389,6 +391,7 @@ def run_partition(
     dataset: dict | None = None,
     views: tuple | None = None,
     loaded=None,
+    frame_hull=None,
 ) -> None:
     """Stage ``partition``: classify one frame's hull points by body part.
 
@@ -415,6 +418,8 @@ def run_partition(
         :func:`frame_views` of ``dataset`` if already read.
     loaded : perfcap.model.TrackingModel, optional
         ``model`` if already read (a track job over a block of frames reads it once).
+    frame_hull : perfcap.hull.HullResult, optional
+        ``hull`` if already read.
     """
     from perfcap.fit import load_fit
     from perfcap.hull import read_hull
@@ -433,7 +438,7 @@ def run_partition(
     motion = None
     if before_previous is not None:
         motion = observed_motion(prev, load_fit(before_previous, tm.n_vertices)["vertices"])
-    h = read_hull(hull)
+    h = read_hull(hull) if frame_hull is None else frame_hull
     supported = None
     margin = support_margin(params, tm.mean_edge)
     if dataset is not None and margin is not None and motion is not None:
@@ -488,6 +493,51 @@ def write_reference_targets(model: PathLike, out: PathLike) -> None:
     )
 
 
+@dataclass(frozen=True)
+class FrameInputs:
+    """What a frame's partition and fit read that no fit changes, read ahead of them.
+
+    Attributes
+    ----------
+    views : (Dataset, masks) or None
+        :func:`frame_views` of the frame (None without a dataset spec).
+    fields : list of perfcap.silhouette.DistanceField or None
+        The views' distance fields, when the fit uses them (:func:`needs_fields`).
+    hull : perfcap.hull.HullResult or None
+        The frame's hull.
+    """
+
+    views: tuple | None
+    fields: list | None
+    hull: object | None
+
+
+def needs_fields(opts) -> bool:
+    """Whether a fit with :class:`perfcap.track.TrackOptions` ``opts`` reads the
+    silhouettes' distance fields (the silhouette term, or the recovery of a lost frame)."""
+    return bool(opts.recover or (opts.method == "huang2013" and opts.lambda_s > 0))
+
+
+def read_frame_inputs(
+    dataset: dict | None, frame: int, hull: PathLike | None, track: dict
+) -> FrameInputs:
+    """Read a tracked frame's views and hull, and make its distance fields.
+
+    None of it depends on an earlier fit, so a track job reads the next frame's while it
+    fits this one (:func:`run_chain`). Parameters as :func:`run_frame`.
+    """
+    from perfcap.hull import read_hull
+    from perfcap.track import TrackOptions
+
+    views = frame_views(dataset, frame) if dataset is not None else None
+    fields = None
+    if views is not None and needs_fields(TrackOptions(**track)):
+        from perfcap.silhouette import distance_fields
+
+        fields = distance_fields(views[0].cameras, views[1])
+    return FrameInputs(views, fields, read_hull(hull) if hull is not None else None)
+
+
 def run_frame(
     model: PathLike,
     frame: int,
@@ -503,6 +553,7 @@ def run_frame(
     register: dict | None = None,
     loaded=None,
     patches=None,
+    inputs: FrameInputs | None = None,
 ) -> str:
     """One frame's partition and fit, in one process.
 
@@ -511,8 +562,9 @@ def run_frame(
     partition`` and ``perfcap track`` commands still run them apart). The targets are
     written first, then the fit. Parameters as :func:`run_partition` and
     :func:`run_track` (``loaded`` and ``patches``: the model and its patch model if
-    already made); the first frame (no ``previous``) writes the model's own vertices as
-    its targets (:func:`write_reference_targets`).
+    already made; ``inputs``: :func:`read_frame_inputs` of the frame if already read);
+    the first frame (no ``previous``) writes the model's own vertices as its targets
+    (:func:`write_reference_targets`).
 
     Returns
     -------
@@ -520,11 +572,13 @@ def run_frame(
         The fit's status.
     """
     start = time.perf_counter()
-    # Both stages read the frame's silhouettes: once.
-    views = frame_views(dataset, frame) if dataset is not None and previous is not None else None
     if previous is None:
         write_reference_targets(model, out_targets)
+        inputs = FrameInputs(None, None, None)
     else:
+        # Both stages read the frame's silhouettes and hull: once.
+        if inputs is None:
+            inputs = read_frame_inputs(dataset, frame, hull, track)
         run_partition(
             hull,
             model,
@@ -534,8 +588,9 @@ def run_frame(
             partition,
             out_targets,
             dataset,
-            views,
+            inputs.views,
             loaded=loaded,
+            frame_hull=inputs.hull,
         )
     parted = time.perf_counter()
     status = run_track(
@@ -550,9 +605,11 @@ def run_frame(
         before_previous=before_previous,
         dataset=dataset,
         register=register,
-        views=views,
+        views=inputs.views,
         loaded=loaded,
         patches=patches,
+        fields=inputs.fields,
+        frame_hull=inputs.hull,
     )
     logger.info(
         "frame %d: partition %.2f s, track %.2f s",
@@ -630,37 +687,50 @@ def run_chain(
         digest = hashlib.sha256(Path(model).read_bytes()).hexdigest()
         settings = (digest, partition, track, dataset, register)
     rows, statuses = [], []
-    for i, frame in enumerate(frames):
-        outputs = (out_targets[i], out_npz[i], out_ply[i])
-        start = time.perf_counter()
-        key = None
-        if journal is not None:
-            key = _journal_key(frame, (previous, before_previous, hulls[i]), settings)
-        if key is not None and _restore(journal, frame, key, outputs):
-            from perfcap.fit import load_fit
+    # The next frame's silhouettes, distance fields and hull are read on a second thread
+    # while this frame is fitted (image decoding and distance transforms release the
+    # GIL): the chain is the workflow's critical path, and the job has a core to spare.
+    with ThreadPoolExecutor(max_workers=1) as reader:
 
-            status = str(load_fit(out_npz[i])["status"])
-            logger.info("frame %d: taken back from the interrupted run (%s)", frame, journal)
-        else:
-            status = run_frame(
-                model,
-                frame,
-                partition,
-                track,
-                *outputs,
-                previous=previous,
-                hull=hulls[i],
-                before_previous=before_previous,
-                dataset=dataset,
-                register=register,
-                loaded=loaded,
-                patches=patches,
-            )
-            if key is not None:
-                _keep(journal, frame, key, outputs)
-        rows.append(f"{frame}\t{status}\t{time.perf_counter() - start:.4f}")
-        statuses.append(status)
-        before_previous, previous = previous, out_npz[i]
+        def read_ahead(i: int) -> Future | None:
+            if i >= n or (i == 0 and previous is None):
+                return None  # past the block, or the reference frame (nothing to read)
+            return reader.submit(read_frame_inputs, dataset, frames[i], hulls[i], track)
+
+        pending = read_ahead(0)
+        for i, frame in enumerate(frames):
+            current, pending = pending, read_ahead(i + 1)
+            outputs = (out_targets[i], out_npz[i], out_ply[i])
+            start = time.perf_counter()
+            key = None
+            if journal is not None:
+                key = _journal_key(frame, (previous, before_previous, hulls[i]), settings)
+            if key is not None and _restore(journal, frame, key, outputs):
+                from perfcap.fit import load_fit
+
+                status = str(load_fit(out_npz[i])["status"])
+                logger.info("frame %d: taken back from the interrupted run (%s)", frame, journal)
+            else:
+                status = run_frame(
+                    model,
+                    frame,
+                    partition,
+                    track,
+                    *outputs,
+                    previous=previous,
+                    hull=hulls[i],
+                    before_previous=before_previous,
+                    dataset=dataset,
+                    register=register,
+                    loaded=loaded,
+                    patches=patches,
+                    inputs=current.result() if current is not None else None,
+                )
+                if key is not None:
+                    _keep(journal, frame, key, outputs)
+            rows.append(f"{frame}\t{status}\t{time.perf_counter() - start:.4f}")
+            statuses.append(status)
+            before_previous, previous = previous, out_npz[i]
     from perfcap.io import atomic_output
 
     with atomic_output(out_timing) as tmp:
@@ -801,6 +871,8 @@ def run_track(
     views: tuple | None = None,
     loaded=None,
     patches=None,
+    fields: list | None = None,
+    frame_hull=None,
 ) -> str:
     """Stage ``track``: fit one frame from the previous fit; the first frame is the model.
 
@@ -834,6 +906,10 @@ def run_track(
         ``model`` if already read.
     patches : perfcap.track.PatchModel, optional
         ``patch_model(loaded)`` if already made (it is the same for every frame).
+    fields : list of perfcap.silhouette.DistanceField, optional
+        The distance fields of ``views`` if already made.
+    frame_hull : perfcap.hull.HullResult, optional
+        ``hull`` if already read.
 
     Returns
     -------
@@ -871,8 +947,7 @@ def run_track(
     if views is None and dataset is not None:
         views = frame_views(dataset, frame)
     ds, masks = views if views is not None else (None, None)
-    fields = None
-    if ds is not None and (opts.recover or (opts.method == "huang2013" and opts.lambda_s > 0)):
+    if fields is None and ds is not None and needs_fields(opts):
         from perfcap.silhouette import distance_fields
 
         fields = distance_fields(ds.cameras, masks)
@@ -892,7 +967,7 @@ def run_track(
             from perfcap.recovery import recover_if_lost, recover_limbs
 
             options = register_options(register) if register is not None else None
-            frame_hull = read_hull(hull)
+            frame_hull = read_hull(hull) if frame_hull is None else frame_hull
             if opts.recover:
                 result = recover_if_lost(
                     tm,

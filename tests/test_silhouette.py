@@ -17,6 +17,7 @@ from perfcap.silhouette import (
     distance_field,
     distance_fields,
     outside_residuals,
+    projection_jacobian,
     rim_vertices,
     sample,
 )
@@ -200,3 +201,31 @@ def test_bad_silhouette_options_are_named(capsys):
     assert err == (
         "perfcap: error: track.silhouette_px: 0 is less than or equal to the minimum of 0"
     )
+
+
+def test_projection_jacobian_is_the_pinhole_derivative_and_follows_the_lens():
+    """Without distortion, ``u = fx X / Z + cx`` differentiates in closed form; with a
+    strong barrel lens, the derivative matches a finer difference of the projection."""
+    rng = np.random.default_rng(4)
+    points = rng.uniform(-0.6, 0.6, (200, 3))
+    cam = front_camera()
+    xc = cam.to_camera(points)
+    depth = xc[:, 2]
+    fx, fy = cam.K[0, 0], cam.K[1, 1]
+    # d(X/Z)/dXc = (1/Z, 0, -X/Z^2), chained through Xc = R p + t.
+    du = fx * (cam.R[0] / depth[:, None] - (xc[:, 0] / depth**2)[:, None] * cam.R[2])
+    dv = fy * (cam.R[1] / depth[:, None] - (xc[:, 1] / depth**2)[:, None] * cam.R[2])
+    jac = projection_jacobian(cam, points, depth)
+    assert jac.shape == (200, 2, 3)
+    np.testing.assert_allclose(jac, np.stack([du, dv], axis=1), rtol=1e-6, atol=1e-6)
+
+    lens = front_camera(np.array([-0.3, 0.1, 0.0, 0.0, 0.0]))
+    jac = projection_jacobian(lens, points, depth)
+    h = 1e-6
+    for a in range(3):
+        step = np.zeros(3)
+        step[a] = h
+        fine = (lens.project(points + step)[0] - lens.project(points - step)[0]) / (2 * h)
+        np.testing.assert_allclose(jac[:, :, a], fine, rtol=1e-5, atol=1e-3)
+    # The lens bends the derivative: the pinhole's would be off by far more than that.
+    assert np.abs(jac - np.stack([du, dv], axis=1)).max() > 10.0

@@ -126,14 +126,13 @@ def projection_jacobian(camera, points: np.ndarray, depth: np.ndarray) -> np.nda
         Pixels per metre.
     """
     h = 1e-4 * np.asarray(depth, dtype=np.float64)
-    jac = np.empty((len(points), 2, 3))
-    for a in range(3):
-        step = np.zeros(3)
-        step[a] = 1.0
-        plus = camera.project(points + h[:, None] * step)[0]
-        minus = camera.project(points - h[:, None] * step)[0]
-        jac[:, :, a] = (plus - minus) / (2.0 * h[:, None])
-    return jac
+    n = len(points)
+    # The six displaced copies of the points, (+x, +y, +z, -x, -y, -z), in one projection.
+    steps = np.concatenate([np.eye(3), -np.eye(3)])
+    shifted = points[None, :, :] + steps[:, None, :] * h[None, :, None]
+    pixels = camera.project(shifted.reshape(-1, 3))[0].reshape(6, n, 2)
+    # (3, n, 2) differences -> (n, 2, 3)
+    return ((pixels[:3] - pixels[3:]) / (2.0 * h[None, :, None])).transpose(1, 2, 0)
 
 
 def outer_contour(mask: np.ndarray, spacing: float = 1.0) -> np.ndarray:
@@ -195,13 +194,15 @@ def sample(field: DistanceField, pixels: np.ndarray) -> tuple[np.ndarray, np.nda
     base = np.minimum(np.floor(inside).astype(np.intp), [max(w - 2, 0), max(h - 2, 0)])
     fu, fv = (inside - base).T
     x0, y0 = base.T
-    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
-    stack = field.channels
+    # Flat indices of the four corners (a crop one pixel wide or high repeats its edge).
+    dx, dy = int(w > 1), (w if h > 1 else 0)
+    corner = y0 * w + x0
+    flat = field.channels.reshape(3, -1)
     values = (
-        stack[:, y0, x0] * ((1 - fu) * (1 - fv))
-        + stack[:, y0, x1] * (fu * (1 - fv))
-        + stack[:, y1, x0] * ((1 - fu) * fv)
-        + stack[:, y1, x1] * (fu * fv)
+        flat.take(corner, axis=1) * ((1 - fu) * (1 - fv))
+        + flat.take(corner + dx, axis=1) * (fu * (1 - fv))
+        + flat.take(corner + dy, axis=1) * ((1 - fu) * fv)
+        + flat.take(corner + dx + dy, axis=1) * (fu * fv)
     )
     distance = values[0] + np.linalg.norm(local - inside, axis=1)
     gradient = values[1:].T.copy()

@@ -781,15 +781,17 @@ def e_step(
     dist, idx = dist.reshape(n, k), idx.reshape(n, k)
     ok = idx < V
     idx = np.where(ok, idx, 0)
-    ok &= np.einsum("nka,na->nk", normals[idx], targets.normals) > opts.normal_gate
+    # Gathers of single coordinates (contiguous rows of the transposed normals) are ~4x
+    # faster than one gather of (n, k, 3) vectors.
+    nT, tn = np.ascontiguousarray(normals.T), targets.normals
+    agree = nT[0][idx] * tn[:, :1] + nT[1][idx] * tn[:, 1:2] + nT[2][idx] * tn[:, 2:]
+    ok &= agree > opts.normal_gate
     patch = pm.patch[idx]
-    # [near_joint, target part, patch part]; part -1 (any patch) indexes the last row,
-    # and the (part < 0) term overrides it.
-    tables = np.stack(allowed_parts(pm.part_adjacency))
-    tpart = targets.part[:, None]
-    ok &= (tpart < 0) | tables[
-        targets.near_joint[:, None].astype(np.intp), tpart, pm.patch_part[patch]
-    ]
+    # The flat [near_joint, target part, patch part] table; part -1 (any patch) reads
+    # row 0, and the (part < 0) term overrides it.
+    tables = np.stack(allowed_parts(pm.part_adjacency)).ravel()
+    row = (targets.near_joint.astype(np.intp) * N_JOINTS + np.maximum(targets.part, 0)) * N_JOINTS
+    ok &= tables[row[:, None] + pm.patch_part[patch]] | (targets.part < 0)[:, None]
     first = first_per_row(np.where(ok, patch, -1))
     rows = np.nonzero(first)[0]
     dist, idx, patch = dist[first], idx[first], patch[first]
@@ -859,6 +861,8 @@ def group_sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     (n, ...) float
     """
     m = len(index)
+    # Row-major (a copy of data_moments' column-major moments): the product then runs
+    # over contiguous rows, 3x faster than over strided ones.
     flat = np.ascontiguousarray(values).reshape(m, -1)
     S = sp.csr_matrix((np.ones(m), (index, np.arange(m))), shape=(n, m))
     return np.asarray(S @ flat).reshape((n, *values.shape[1:]))
@@ -995,26 +999,33 @@ def data_moments(
         Columns: upper triangle of ``c (1 - mu) u u^T`` (21), of ``c mu d d^T`` (6),
         ``c mu d`` (3), ``c mu`` (1), ``c J^T A r`` (6).
     """
-    u = np.empty((len(d), 6))
-    u[:, 0] = d[:, 1] * normals[:, 2] - d[:, 2] * normals[:, 1]
-    u[:, 1] = d[:, 2] * normals[:, 0] - d[:, 0] * normals[:, 2]
-    u[:, 2] = d[:, 0] * normals[:, 1] - d[:, 1] * normals[:, 0]
-    u[:, 3:] = normals
-    along = np.einsum("na,na->n", normals, r)
-    dxr = np.empty_like(d)
-    dxr[:, 0] = d[:, 1] * r[:, 2] - d[:, 2] * r[:, 1]
-    dxr[:, 1] = d[:, 2] * r[:, 0] - d[:, 0] * r[:, 2]
-    dxr[:, 2] = d[:, 0] * r[:, 1] - d[:, 1] * r[:, 0]
+    # Built column by column in a (37, n) array whose rows are contiguous (4x faster than
+    # gathering the products across an (n, 37) one), returned as its (n, 37) view.
+    n = len(d)
+    dT, rT, mT = np.asarray(d).T, np.asarray(r).T, np.asarray(normals).T
+    u = np.empty((6, n))
+    u[0] = dT[1] * mT[2] - dT[2] * mT[1]
+    u[1] = dT[2] * mT[0] - dT[0] * mT[2]
+    u[2] = dT[0] * mT[1] - dT[1] * mT[0]
+    u[3:] = mT
+    along = np.einsum("an,an->n", mT, rT)
+    dxr = np.empty((3, n))
+    dxr[0] = dT[1] * rT[2] - dT[2] * rT[1]
+    dxr[1] = dT[2] * rT[0] - dT[0] * rT[2]
+    dxr[2] = dT[0] * rT[1] - dT[1] * rT[0]
     cm = weight * mu
     cp = weight * (1.0 - mu)
-    out = np.empty((len(d), 37))
-    out[:, :21] = cp[:, None] * u[:, _UPPER6[0]] * u[:, _UPPER6[1]]
-    out[:, 21:27] = cm[:, None] * d[:, _UPPER3[0]] * d[:, _UPPER3[1]]
-    out[:, 27:30] = cm[:, None] * d
-    out[:, 30] = cm
-    out[:, 31:34] = cm[:, None] * dxr + (cp * along)[:, None] * u[:, :3]
-    out[:, 34:37] = cm[:, None] * r + (cp * along)[:, None] * u[:, 3:]
-    return out
+    out = np.empty((37, n))
+    cu = u * cp
+    np.multiply(cu[_UPPER6[0]], u[_UPPER6[1]], out=out[:21])
+    cd = dT * cm
+    np.multiply(cd[_UPPER3[0]], dT[_UPPER3[1]], out=out[21:27])
+    out[27:30] = cd
+    out[30] = cm
+    along_p = cp * along
+    out[31:34] = cm * dxr + along_p * u[:3]
+    out[34:37] = cm * rT + along_p * u[3:]
+    return out.T
 
 
 def data_blocks_from_moments(sums: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

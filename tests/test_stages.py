@@ -168,6 +168,23 @@ def test_first_tracked_frame_keeps_points_far_from_the_reference(chain: Path, tm
     assert dropped_later > 0.5 * len(hull.vertices)
 
 
+def carve_frame_2(chain: Path) -> None:
+    """The hull of frame 2 by hand, as the fixture carves frame 1's."""
+    cwd = os.getcwd()
+    os.chdir(chain.parents[1])
+    try:
+        assert main(["hull", "ds", "--frame", "2", "--set", "voxel_size=0.015"]) == 0
+    finally:
+        os.chdir(cwd)
+
+
+def block_spec(path: Path) -> dict:
+    """The dataset spec a track job receives (``dataset_spec`` in the workflow)."""
+    spec = {"path": str(path), "format": "native", "frames": [0, 2]}
+    spec.update(holdout=[], up=None, fps=None, missing_views=None, video=None)
+    return spec
+
+
 def test_a_block_killed_midway_takes_back_its_finished_frames(chain: Path, tmp_path, monkeypatch):
     """`run_chain` (a track job over a block of frames): interrupted at frame 2, the rerun
     fits frame 2 only and gives the uninterrupted run's files, bit for bit; with a changed
@@ -175,14 +192,8 @@ def test_a_block_killed_midway_takes_back_its_finished_frames(chain: Path, tmp_p
     from perfcap import stages
     from perfcap.config import section_defaults
 
-    cwd = os.getcwd()
-    os.chdir(chain.parents[1])
-    try:
-        assert main(["hull", "ds", "--frame", "2", "--set", "voxel_size=0.015"]) == 0
-    finally:
-        os.chdir(cwd)
-    spec = {"path": str(chain.parents[1] / "ds"), "format": "native", "frames": [0, 2]}
-    spec.update(holdout=[], up=None, fps=None, missing_views=None, video=None)
+    carve_frame_2(chain)
+    spec = block_spec(chain.parents[1] / "ds")
     frames = [0, 1, 2]
 
     def run(out: Path, track: dict, journal: Path | None) -> list[str]:
@@ -266,16 +277,10 @@ def test_a_block_reads_ahead_the_frame_it_fits_next(chain: Path, tmp_path):
     from perfcap.config import section_defaults
     from perfcap.dataset import open_dataset
 
-    cwd = os.getcwd()
-    os.chdir(chain.parents[1])
-    try:
-        assert main(["hull", "ds", "--frame", "2", "--set", "voxel_size=0.015"]) == 0
-    finally:
-        os.chdir(cwd)
+    carve_frame_2(chain)
     data = tmp_path / "ds"
     shutil.copytree(chain.parents[1] / "ds", data)
-    spec = {"path": str(data), "format": "native", "frames": [0, 2]}
-    spec.update(holdout=[], up=None, fps=None, missing_views=None, video=None)
+    spec = block_spec(data)
     partition, track = section_defaults("partition"), section_defaults("track")
     hulls = [chain / "hull/000001.ply", chain / "hull/000002.ply"]
     model, first = chain / "model.npz", chain / "fit/000000.npz"

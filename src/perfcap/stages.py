@@ -389,9 +389,8 @@ def run_partition(
     params: dict,
     out: PathLike,
     dataset: dict | None = None,
-    views: tuple | None = None,
     loaded=None,
-    frame_hull=None,
+    inputs: FrameInputs | None = None,
 ) -> None:
     """Stage ``partition``: classify one frame's hull points by body part.
 
@@ -414,12 +413,10 @@ def run_partition(
     dataset : dict, optional
         Dataset spec: with it, hull points that some view sees where the previous fit
         explains nothing are never distance outliers (``partition.support``).
-    views : (Dataset, masks), optional
-        :func:`frame_views` of ``dataset`` if already read.
     loaded : perfcap.model.TrackingModel, optional
         ``model`` if already read (a track job over a block of frames reads it once).
-    frame_hull : perfcap.hull.HullResult, optional
-        ``hull`` if already read.
+    inputs : FrameInputs, optional
+        The frame's views and hull if already read (:func:`read_frame_inputs`).
     """
     from perfcap.fit import load_fit
     from perfcap.hull import read_hull
@@ -438,11 +435,12 @@ def run_partition(
     motion = None
     if before_previous is not None:
         motion = observed_motion(prev, load_fit(before_previous, tm.n_vertices)["vertices"])
-    h = read_hull(hull) if frame_hull is None else frame_hull
+    h = inputs.hull if inputs is not None and inputs.hull is not None else read_hull(hull)
     supported = None
     margin = support_margin(params, tm.mean_edge)
     if dataset is not None and margin is not None and motion is not None:
-        ds, masks = views if views is not None else frame_views(dataset, frame)
+        have = inputs is not None and inputs.views is not None
+        ds, masks = inputs.views if have else frame_views(dataset, frame)
         supported = unexplained_support(h.vertices, ds.cameras, masks, prev, tm.faces, margin)
     targets = partition_frame(
         h.vertices,
@@ -588,9 +586,8 @@ def run_frame(
             partition,
             out_targets,
             dataset,
-            inputs.views,
             loaded=loaded,
-            frame_hull=inputs.hull,
+            inputs=inputs,
         )
     parted = time.perf_counter()
     status = run_track(
@@ -605,11 +602,9 @@ def run_frame(
         before_previous=before_previous,
         dataset=dataset,
         register=register,
-        views=inputs.views,
         loaded=loaded,
         patches=patches,
-        fields=inputs.fields,
-        frame_hull=inputs.hull,
+        inputs=inputs,
     )
     logger.info(
         "frame %d: partition %.2f s, track %.2f s",
@@ -793,16 +788,18 @@ def _restore(journal: PathLike, frame: int, key: str, outputs: Sequence[PathLike
     return True
 
 
-def _fit_targets(method: str, targets: PathLike | None, hull: PathLike | None):
+def _fit_targets(method: str, targets: PathLike | None, hull):
+    """The fit's targets: the partition's (``huang2013``), else every hull point
+    (``hull``: a path, or the :class:`perfcap.hull.HullResult` already read)."""
     from perfcap.track import partitioned_targets, unrestricted_targets
 
     if method == "huang2013":
         from perfcap.partition import load_targets
 
         return partitioned_targets(load_targets(targets))
-    from perfcap.hull import read_hull
+    from perfcap.hull import HullResult, read_hull
 
-    h = read_hull(hull)
+    h = hull if isinstance(hull, HullResult) else read_hull(hull)
     return unrestricted_targets(h.vertices, h.normals)
 
 
@@ -868,11 +865,9 @@ def run_track(
     before_previous: PathLike | None = None,
     dataset: dict | None = None,
     register: dict | None = None,
-    views: tuple | None = None,
     loaded=None,
     patches=None,
-    fields: list | None = None,
-    frame_hull=None,
+    inputs: FrameInputs | None = None,
 ) -> str:
     """Stage ``track``: fit one frame from the previous fit; the first frame is the model.
 
@@ -900,16 +895,14 @@ def run_track(
     register : dict, optional
         The ``register`` section, for the recovery of a lost frame (``track.recover``,
         which also needs ``hull`` and ``dataset``).
-    views : (Dataset, masks), optional
-        :func:`frame_views` of ``dataset`` if already read.
     loaded : perfcap.model.TrackingModel, optional
         ``model`` if already read.
     patches : perfcap.track.PatchModel, optional
         ``patch_model(loaded)`` if already made (it is the same for every frame).
-    fields : list of perfcap.silhouette.DistanceField, optional
-        The distance fields of ``views`` if already made.
-    frame_hull : perfcap.hull.HullResult, optional
-        ``hull`` if already read.
+    inputs : FrameInputs, optional
+        The frame's views, distance fields and hull if already read
+        (:func:`read_frame_inputs`); without them the views and fields are read here, and
+        the hull only if a recovery needs it.
 
     Returns
     -------
@@ -943,14 +936,11 @@ def run_track(
     prev = load_fit(previous, tm.n_vertices)
     if len(prev["patch_t"]) != Np:
         raise InputError(f"{previous}: has {len(prev['patch_t'])} patches, the model {Np}")
-    tg = _fit_targets(opts.method, targets, hull)
-    if views is None and dataset is not None:
-        views = frame_views(dataset, frame)
-    ds, masks = views if views is not None else (None, None)
-    if fields is None and ds is not None and needs_fields(opts):
-        from perfcap.silhouette import distance_fields
-
-        fields = distance_fields(ds.cameras, masks)
+    if inputs is None:
+        inputs = read_frame_inputs(dataset, frame, None, params)
+    tg = _fit_targets(opts.method, targets, inputs.hull if inputs.hull is not None else hull)
+    ds, masks = inputs.views if inputs.views is not None else (None, None)
+    fields = inputs.fields
     if opts.method == "articulated_icp":
         result = track_articulated(tm, prev, tg, opts)
     else:
@@ -967,7 +957,7 @@ def run_track(
             from perfcap.recovery import recover_if_lost, recover_limbs
 
             options = register_options(register) if register is not None else None
-            frame_hull = read_hull(hull) if frame_hull is None else frame_hull
+            frame_hull = inputs.hull if inputs.hull is not None else read_hull(hull)
             if opts.recover:
                 result = recover_if_lost(
                     tm,

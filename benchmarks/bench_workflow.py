@@ -5,15 +5,16 @@ For each sequence, a synthetic dataset (with its model) is made first, untimed; 
 * in process: ``perfcap.pipeline.track_sequence`` (model preparation, then hull,
   partition and fit per frame, one process, one core), seconds per frame;
 * workflow: ``snakemake --cores 2`` up to the last frame's fit (the dataset's checks, the
-  model, every hull and the chain of track jobs, each the partitions and fits of a block
-  of frames),
+  model, the hull jobs, each the hulls of a block of frames, and the chain of track jobs,
+  each the partitions and fits of a block of frames),
   wall seconds per frame;
 
 and prints their ratio, with the per-job overhead of the hull and track jobs: the job's
-wall time (its ``benchmark:`` file) less the stage's own timer (the hull's log line; the
-sum of a track job's frames in its timing table: a track job is a block of
-``workflow.chain_frames`` frames). Absolute times differ up to 3x between machines of
-one kind; the ratio is measured in one run.
+wall time (its ``benchmark:`` file) less the stage's own timer (the sum of a hull job's
+frames in its log, a hull job being a block of ``workflow.hull_frames`` frames; the sum
+of a track job's frames in its timing table, a block of ``workflow.chain_frames``).
+Absolute times differ up to 3x between machines of one kind; the ratio is measured in
+one run.
 
 Sequences: the demo (jumping jacks, 10 frames, 8 views at 640x480) and 8 views at
 1000x1000 (``--frames``, default 30, of the kick).
@@ -89,10 +90,12 @@ def workflow(
         sys.exit(run.stderr[-3000:])
     overhead: dict[str, list[float]] = {"hull": [], "track": []}
     results = work / "results" / "bench"
+    # A hull job is a block of frames too: its own time is the sum of its frames' timers.
     for tsv in sorted((results / "benchmarks" / "hull").glob("*.tsv")):
-        match = HULL_TIMER.search((results / "logs" / "hull" / f"{tsv.stem}.log").read_text())
-        if match:
-            overhead["hull"].append(job_seconds(tsv) - float(match.group(1)))
+        log = (results / "logs" / "hull" / f"{tsv.stem}.log").read_text()
+        carved = [float(seconds) for seconds in HULL_TIMER.findall(log)]
+        if carved:
+            overhead["hull"].append(job_seconds(tsv) - sum(carved))
     # A track job is a block of frames: its own time is the sum of its frames' seconds.
     for tsv in sorted((results / "benchmarks" / "track").glob("*.tsv")):
         table = results / "timing" / f"track_{tsv.stem}.tsv"

@@ -170,4 +170,5 @@ evaluate:
 # How Snakemake runs the stages (config/README.md, `workflow`).
 workflow:
   chain_frames: 10
+  hull_frames: 5
   chain_group: null

@@ -51,8 +51,9 @@ def started(workdir: Path, stage: str) -> int:
     logs = sorted((workdir / ".snakemake" / "log").glob("*.snakemake.log"))
     if not logs:
         return 0
-    # Frame checks and track jobs have a rule per block of frames (<stage>_<dataset>_...).
-    name = rf"{stage}_\w+" if stage in ("check_frames", "track") else stage
+    # Frame checks, hulls and track jobs have a rule per block of frames
+    # (<stage>_<dataset>_<first>_<last>).
+    name = rf"{stage}_\w+" if stage in ("check_frames", "hull", "track") else stage
     return len(re.findall(rf"^(?:local)?rule {name}:$", logs[-1].read_text(), re.MULTILINE))
 
 

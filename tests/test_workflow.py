@@ -430,26 +430,43 @@ def test_the_real_crane_tracks_from_calibration_and_silhouettes_alone(tmp_path: 
     assert registered["mean_overlap_pct"] < 4.5
 
 
-def test_track_and_check_jobs_cover_the_frames_in_blocks(tmp_path: Path):
+def test_track_check_and_hull_jobs_cover_the_frames_in_blocks(tmp_path: Path):
     """workflow.chain_frames cuts 25 frames into blocks of 10, 10 and 5 (a check job and a
-    track job each); 1 gives a job per frame. No group locally (workflow.chain_group)."""
+    track job each), and workflow.hull_frames each of those into hull jobs (5, 5; 5, 5;
+    5 by default, 4, 4, 2 with 4); 1 gives a job per frame. No group locally
+    (workflow.chain_group)."""
 
-    def planned(chain: int) -> tuple[list[str], str]:
+    def planned(chain: int, hull: int | None = None) -> tuple[list[str], str]:
         config = {"datasets": {"long": {"synth": {"frames": 25}}}, "workflow": {}}
         config["workflow"]["chain_frames"] = chain
+        if hull is not None:
+            config["workflow"]["hull_frames"] = hull
         write_config(tmp_path, config)
         dry = snakemake(tmp_path, "-n")
         assert dry.returncode == 0, dry.stderr[-2000:]
         text = dry.stdout + dry.stderr
-        return sorted(set(re.findall(r"^\s*rule (track_\w+|check_frames_\w+):", text, re.M))), text
+        pattern = r"^\s*rule ((?:track|check_frames|hull)_\w+):"
+        return sorted(set(re.findall(pattern, text, re.M))), text
 
     rules, text = planned(10)
     blocks = ("0_9", "10_19", "20_24")
+    hulls = ("0_4", "5_9", "10_14", "15_19", "20_24")
     assert rules == sorted(
-        [f"check_frames_long_{b}" for b in blocks] + [f"track_long_{b}" for b in blocks]
+        [f"check_frames_long_{b}" for b in blocks]
+        + [f"track_long_{b}" for b in blocks]
+        + [f"hull_long_{b}" for b in hulls]
     )
     assert "Group job" not in text
+    rules, _ = planned(10, 4)
+    hulls = ("0_3", "4_7", "8_9", "10_13", "14_17", "18_19", "20_23", "24_24")
+    assert sorted(r for r in rules if r.startswith("hull_")) == sorted(
+        f"hull_long_{b}" for b in hulls
+    )
     rules, _ = planned(1)
     assert sorted(r for r in rules if r.startswith("track_")) == sorted(
         f"track_long_{f}_{f}" for f in range(25)
+    )
+    # The first frame's hull alone is made for nothing (its fit is the model): not made.
+    assert sorted(r for r in rules if r.startswith("hull_")) == sorted(
+        f"hull_long_{f}_{f}" for f in range(1, 25)
     )

@@ -222,25 +222,38 @@ def run_silhouettes_plot(spec: dict, frame: int, out: PathLike) -> None:
 
 def run_hull(spec: dict, frame: int, params: dict, out: PathLike) -> None:
     """Stage ``hull``: carve one frame's visual hull and write it as PLY."""
+    run_hulls(spec, [frame], params, [out])
+
+
+def run_hulls(spec: dict, frames: Sequence[int], params: dict, outs: Sequence[PathLike]) -> None:
+    """Workflow job ``hull``: carve each frame of a block and write its hull as PLY.
+
+    One process for the block: the start and the imports cost more than a frame's
+    carving. Each hull is written as soon as it is carved, and is that of
+    :func:`run_hull` for the frame.
+    """
     from perfcap.hull import carve_hull, write_hull
 
+    if len(frames) != len(outs):
+        raise InputError(f"hull: {len(frames)} frames but {len(outs)} outputs")
     dataset = open_spec(spec)
-    masks = frame_masks(dataset, frame)
     options = dict(params)
     if options.get("box") is not None:
         options["box"] = np.asarray(options["box"], dtype=np.float64)
-    result = carve_hull(dataset.cameras, masks, frame=frame, **options)
-    write_hull(out, result)
-    used = views_used(dataset, masks)
-    missing = [c.name for c in dataset.cameras if c.name not in used]
-    logger.info(
-        "hull frame %d: %d vertices%s%s in %.2f s",
-        frame,
-        len(result.vertices),
-        " (empty)" if result.empty else "",
-        f", missing views {', '.join(missing)}" if missing else "",
-        result.stats.get("seconds_total", float("nan")),
-    )
+    for frame, out in zip(frames, outs, strict=True):
+        masks = frame_masks(dataset, frame)
+        result = carve_hull(dataset.cameras, masks, frame=frame, **options)
+        write_hull(out, result)
+        used = views_used(dataset, masks)
+        missing = [c.name for c in dataset.cameras if c.name not in used]
+        logger.info(
+            "hull frame %d: %d vertices%s%s in %.2f s",
+            frame,
+            len(result.vertices),
+            " (empty)" if result.empty else "",
+            f", missing views {', '.join(missing)}" if missing else "",
+            result.stats.get("seconds_total", float("nan")),
+        )
 
 
 def register_options(params: dict):

@@ -267,9 +267,9 @@ def register_inputs(wildcards):
     """The registered frame's hull (and the first frame's, which the model is posed to)."""
     ds = wildcards.ds
     frame, first = registered_frame(ds), dataset_frames(ds)[0]
-    inputs = {"hull": f"results/{ds}/hull/{frame_name(frame)}.ply"}
+    inputs = {"hull": hull_files(ds, [frame])[0]}
     if frame != first:
-        inputs["first_hull"] = f"results/{ds}/hull/{frame_name(first)}.ply"
+        inputs["first_hull"] = hull_files(ds, [first])[0]
     inputs["dataset"] = recorded_files(ds, sorted({frame, first}))
     inputs.update(checks(wildcards, sorted({frame, first})))
     return inputs
@@ -296,16 +296,34 @@ def model_params(wildcards):
     return stage_params(config, wildcards.ds, "model", CONFIG_SCHEMA)
 
 
-def hull_priority(wildcards):
+def hull_blocks(ds):
+    """Each track block cut into blocks of ``workflow.hull_frames`` frames, one hull job
+    each: inside a track block, so that a corrected silhouette, which reruns its track
+    block's checks, reruns the hulls of that block only."""
+    size = stage_params(config, ds, "workflow", CONFIG_SCHEMA)["hull_frames"]
+    return [b[i : i + size] for b in chain_blocks(ds) for i in range(0, len(b), size)]
+
+
+def hull_files(ds, frames):
+    """The hull PLY of each frame."""
+    return [f"results/{ds}/hull/{frame_name(f)}.ply" for f in frames]
+
+
+def hull_inputs(ds, block):
+    """What a hull job reads: the calibration and its frames' silhouettes, after their
+    checks."""
+    return {"dataset": recorded_files(ds, block), **dataset_checks(ds, block)}
+
+
+def hull_priority(ds, block):
     """Hulls in frame order (priority between 1 and 2, the track jobs' being 2): the
     chain's first block starts as soon as its own hulls exist, not after most of them."""
-    index = dataset_frames(wildcards.ds).index(int(wildcards.frame))
-    return 1 + 1 / (2 + index)
+    return 1 + 1 / (2 + hull_blocks(ds).index(block))
 
 
-def hull_params(wildcards):
+def hull_params(ds):
     """Effective hull parameters of a dataset."""
-    return stage_params(config, wildcards.ds, "hull", CONFIG_SCHEMA)
+    return stage_params(config, ds, "hull", CONFIG_SCHEMA)
 
 
 def track_params(wildcards):
@@ -357,7 +375,7 @@ def chain_inputs(ds, block):
     if before is not None:
         inputs["before_previous"] = fit_path(ds, before)
     tracked = [f for f in block if frame_before(ds, f) is not None]
-    inputs["hulls"] = [f"results/{ds}/hull/{frame_name(f)}.ply" for f in tracked]
+    inputs["hulls"] = hull_files(ds, tracked)
     if tracked:
         inputs["dataset"] = recorded_files(ds, tracked)
         inputs.update(dataset_checks(ds, tracked))
@@ -430,12 +448,13 @@ def evaluated_frames(wildcards):
 def stage_benchmarks(wildcards):
     """Benchmark files of every job whose time the summary reports."""
     ds = wildcards.ds
-    names = frame_names(ds)
     files = [f"results/{ds}/benchmarks/model.tsv"]
     if not has_own_model(ds):
         files.append(f"results/{ds}/benchmarks/register.tsv")
     files += [f"results/{ds}/benchmarks/track/{block_name(b)}.tsv" for b in chain_blocks(ds)]
-    files += [f"results/{ds}/benchmarks/hull/{f}.tsv" for f in names[1:]]
+    # Every hull job but one holding only the first frame (a hull the tracking never reads).
+    blocks = [b for b in hull_blocks(ds) if b != (dataset_frames(ds)[0],)]
+    files += [f"results/{ds}/benchmarks/hull/{block_name(b)}.tsv" for b in blocks]
     if is_synthetic(ds):
         files.append(f"results/{ds}/benchmarks/synth.tsv")
     return files
@@ -499,7 +518,7 @@ def all_targets():
             continue
         if until(ds) == "hull":
             targets.append(f"results/{ds}/check.txt")
-            targets += [f"results/{ds}/hull/{f}.ply" for f in frame_names(ds)]
+            targets += hull_files(ds, dataset_frames(ds))
             continue
         targets.append(f"results/{ds}/check.txt")
         targets.append(f"results/{ds}/eval/summary.json")

@@ -133,6 +133,7 @@ $defs:
     additionalProperties: false
     properties:
       chain_frames: {type: integer, minimum: 1}
+      hull_frames: {type: integer, minimum: 1}
       chain_group: {type: [string, "null"], minLength: 1}
   evaluate:
     type: object
@@ -392,6 +393,7 @@ properties:
     description: how Snakemake runs the stages
     default:
       chain_frames: 10
+      hull_frames: 5
       chain_group: null
   evaluate:
     $ref: "#/$defs/evaluate"

@@ -103,6 +103,22 @@ def test_skeleton_in_any_order_is_reordered(native: Path):
     np.testing.assert_array_equal(again.labels, model.labels)
 
 
+def test_an_integer_mask_is_cut_at_half_its_range_as_in_floats():
+    """Every value of 0/1, 8-bit and 16-bit masks (and 8-bit values in 16 bits): the
+    integer comparison gives the float formula's mask."""
+    for values in (
+        np.array([0, 1], np.uint8),
+        np.arange(256, dtype=np.uint8),
+        np.arange(256, dtype=np.uint16),
+        np.arange(65536, dtype=np.uint16),
+    ):
+        image = values.reshape(1, -1)
+        full = 1.0 if values.max() == 1 else 255.0 if values.max() == 255 else 65535.0
+        expected = (image.astype(np.float32) / np.float32(full)) > 0.5
+        np.testing.assert_array_equal(threshold_image(image), expected)
+        assert threshold_image(image).sum() == np.count_nonzero(values > full / 2)
+
+
 @pytest.mark.parametrize("image_kind", ["gray8", "gray16", "bgr", "bgra", "float"])
 def test_silhouettes_of_any_depth(tmp_path: Path, image_kind: str):
     mask = disc(20, 20, 10)
@@ -467,6 +483,17 @@ def test_an_open_mesh_is_named(kicking: Path, tmp_path: Path):
     assert re.fullmatch(
         rf"{root / 'model' / 'mesh.ply'}: the mesh is not closed \(\d+ boundary edges\)", error
     )
+
+
+def test_a_mesh_with_a_flipped_face_is_named(kicking: Path, tmp_path: Path):
+    def flip(v, f, j):
+        f[100] = f[100, ::-1]
+        return v, f, j
+
+    root = with_model(kicking, tmp_path, flip)
+    assert model_errors(root) == [
+        f"{root / 'model' / 'mesh.ply'}: the faces are not consistently oriented"
+    ]
 
 
 def test_an_inward_mesh_is_named(kicking: Path, tmp_path: Path):

@@ -1,4 +1,5 @@
-"""Closest points on a mesh against brute force over every triangle and against trimesh."""
+"""Closest points, winding numbers and signed distances on a mesh, against brute force over
+every triangle and against trimesh."""
 
 from __future__ import annotations
 
@@ -6,7 +7,12 @@ import numpy as np
 import trimesh
 
 from perfcap.body import load_body
-from perfcap.proximity import closest_on_triangles, closest_points
+from perfcap.proximity import (
+    closest_on_triangles,
+    closest_points,
+    signed_distances,
+    winding_numbers,
+)
 
 
 def brute_force(points, vertices, faces):
@@ -62,3 +68,36 @@ def test_closest_points_on_the_body_are_exact():
     _, theirs, _ = trimesh.proximity.closest_point(mesh, points)
     assert np.all(distance <= theirs + 1e-12)
     np.testing.assert_allclose(distance, theirs, atol=1e-4)
+
+
+def test_signed_distances_of_a_rig_agree_with_trimesh_inside_and_out():
+    """The body's joints (inside, the neck's a few mm out), the same 30 cm up and 5 cm to
+    the side, and points around the body: trimesh's signed distance (positive inside), to
+    its precision (its closest-point search is not always exact)."""
+    body = load_body("average", "full")
+    joints = body.joints
+    rng = np.random.default_rng(1)
+    around = body.vertices.mean(axis=0) + rng.uniform(-0.6, 0.6, (60, 3))
+    points = np.vstack([joints, joints + [0, 0, 0.3], joints + [0.05, 0, 0], around])
+    mesh = trimesh.Trimesh(body.vertices, body.faces, process=False)
+    theirs = trimesh.proximity.signed_distance(mesh, points)
+    ours = signed_distances(points, body.vertices, body.faces)
+    assert np.sum(ours[: len(joints)] > 0) >= 14 and np.sum(ours < 0) > 20
+    np.testing.assert_array_equal(np.sign(ours), np.sign(theirs))
+    assert np.all(np.abs(ours) <= np.abs(theirs) + 1e-12)
+    np.testing.assert_allclose(ours, theirs, atol=1e-5)
+
+
+def test_winding_numbers_are_one_inside_zero_outside_and_between_at_a_hole():
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    points = np.array([[0, 0, 0], [0.5, 0.2, -0.3], [2, 0, 0], [0, -1.5, 0.5]], dtype=float)
+    np.testing.assert_allclose(
+        winding_numbers(points, sphere.vertices, sphere.faces), [1, 1, 0, 0], atol=1e-9
+    )
+    # Inward faces: -1 inside.
+    inward = winding_numbers(points[:1], sphere.vertices, sphere.faces[:, ::-1])
+    np.testing.assert_allclose(inward, [-1], atol=1e-9)
+    # The upper half alone: a hemisphere seen from its centre covers half the sphere.
+    upper = sphere.faces[sphere.vertices[sphere.faces].mean(axis=1)[:, 2] > 0]
+    half = winding_numbers(points[:1], sphere.vertices, upper)
+    assert 0.45 < half[0] < 0.55

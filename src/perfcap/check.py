@@ -178,24 +178,27 @@ def model_problems(model, where: Path) -> list[str]:
     -------
     list of str
     """
-    import trimesh
-
+    from perfcap.hull import mesh_volume
     from perfcap.model import mean_edge_length, mesh_edges
+    from perfcap.proximity import signed_distances
     from perfcap.skeleton import JOINT_NAMES
 
-    mesh = trimesh.Trimesh(model.vertices, model.faces, process=False)
-    if not mesh.is_watertight:
-        boundary = len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
+    faces = np.asarray(model.faces, dtype=np.int64)
+    # Closed: every edge in two faces. Consistently oriented: in opposite directions.
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    _, counts = np.unique(np.sort(directed, axis=1), axis=0, return_counts=True)
+    if np.any(counts != 2):
+        boundary = int(np.count_nonzero(counts == 1))
         return [f"{where}: the mesh is not closed ({boundary} boundary edges)"]
-    if not mesh.is_winding_consistent:
+    if len(np.unique(directed, axis=0)) != len(directed):
         return [f"{where}: the faces are not consistently oriented"]
-    if mesh.volume <= 0:
+    volume = mesh_volume(np.asarray(model.vertices, dtype=np.float64), faces)
+    if volume <= 0:
         return [
-            f"{where}: the faces point inward (signed volume {mesh.volume:.3f} m^3): "
-            "flip their winding"
+            f"{where}: the faces point inward (signed volume {volume:.3f} m^3): flip their winding"
         ]
     tolerance = PLACEMENT_EDGES * mean_edge_length(model.vertices, mesh_edges(model.faces))
-    depth = trimesh.proximity.signed_distance(mesh, model.joints)  # > 0 inside
+    depth = signed_distances(model.joints, model.vertices, faces)  # > 0 inside
     outside = np.flatnonzero(depth < -tolerance)
     if len(outside):
         names = ", ".join(f"{JOINT_NAMES[j]} {100 * -depth[j]:.1f} cm" for j in outside)

@@ -189,6 +189,10 @@ def threshold_image(image: np.ndarray) -> np.ndarray:
         grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     else:
         grey, alpha = cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY), image[..., 3]
+    if alpha is None and grey.dtype != np.float32:
+        # An integer grey above half its range, without converting the image (the same
+        # mask: a range is 1 or odd, so no integer value sits on the half).
+        return grey > value_range(grey) / 2
     level = grey.astype(np.float32) / value_range(grey)
     if alpha is not None:
         level = level * (alpha.astype(np.float32) / value_range(alpha))

@@ -8,13 +8,17 @@ are found with one k-d tree over triangle centroids: the nearest vertex at dista
 (``r`` the triangle's circumradius about its centroid) can hold the closest point.
 The point-triangle step is Ericson's region test (Real-Time Collision Detection, 5.1.5),
 vectorised.
+
+For a few points (a rig's joints), :func:`signed_distances` needs no index: every
+triangle is tested, and inside is a generalised winding number above one half (Jacobson
+et al. 2013), which holds for a closed mesh and degrades gracefully for a nearly closed
+one. It is what the dataset check uses on a supplied model, without trimesh's import
+(0.9 s, in a job on the workflow's critical path) or scipy's.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 #: Candidate (point, triangle) pairs examined at once; bounds memory to ~200 MB.
 CHUNK_PAIRS = 2_000_000
@@ -89,6 +93,9 @@ def closest_points(
     triangle : (n,) int
         Index into ``faces`` (the lowest one on ties).
     """
+    import scipy.sparse as sp
+    from scipy.spatial import cKDTree
+
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
@@ -156,3 +163,70 @@ def closest_points(
         q = query[best]
         closest[q], distance[q], triangle[q] = p[best], dist[best], tri[best]
     return closest, distance, triangle
+
+
+def winding_numbers(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Generalised winding number of a triangle mesh at each point.
+
+    The sum of the triangles' signed solid angles seen from the point over 4 pi (Van
+    Oosterom and Strackee's formula): 1 inside a closed outward mesh, 0 outside, and in
+    between near the holes of an open one.
+
+    Parameters
+    ----------
+    points : (n, 3) float, metres
+    vertices : (V, 3) float, metres
+    faces : (F, 3) int
+
+    Returns
+    -------
+    (n,) float
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    corners = np.asarray(vertices, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
+    out = np.empty(len(points))
+    # One point at a time: (F, 3, 3) temporaries, whatever the number of points.
+    for i, point in enumerate(points):
+        a, b, c = np.moveaxis(corners - point, 1, 0)
+        la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
+        det = np.einsum("ij,ij->i", a, np.cross(b, c))
+        dots = (
+            la * lb * lc
+            + np.einsum("ij,ij->i", a, b) * lc
+            + np.einsum("ij,ij->i", a, c) * lb
+            + np.einsum("ij,ij->i", b, c) * la
+        )
+        out[i] = 2.0 * np.arctan2(det, dots).sum() / (4.0 * np.pi)
+    return out
+
+
+def signed_distances(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Distance of each point to a closed mesh's surface, positive inside.
+
+    Every triangle is tested against every point: for a few points (a rig's joints),
+    not for a cloud (use :func:`closest_points`, with its index).
+
+    Parameters
+    ----------
+    points : (n, 3) float, metres
+    vertices : (V, 3) float, metres
+    faces : (F, 3) int
+
+    Returns
+    -------
+    (n,) float, metres
+        Positive where the winding number (:func:`winding_numbers`) is above 1/2.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    corners = np.asarray(vertices, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
+    a, b, c = np.moveaxis(corners, 1, 0)
+    distance = np.array(
+        [
+            np.linalg.norm(
+                closest_on_triangles(np.broadcast_to(p, a.shape), a, b, c) - p, axis=1
+            ).min()
+            for p in points
+        ]
+    )
+    inside = winding_numbers(points, vertices, faces) > 0.5
+    return np.where(inside, distance, -distance)

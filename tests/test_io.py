@@ -1,5 +1,5 @@
 """Mesh files: the fast reader of perfcap's own PLY layout against trimesh, its errors,
-and the fallback for any other file."""
+and the fallback for any other file; NPZ files as numpy reads them."""
 
 from __future__ import annotations
 
@@ -62,3 +62,36 @@ def test_truncated_and_corrupt_ply_are_named(tmp_path, mesh):
         read_mesh(nan)
     with pytest.raises(InputError, match=r"missing.ply: file not found$"):
         read_mesh(tmp_path / "missing.ply")
+
+
+@pytest.mark.parametrize("compress", [True, False])
+def test_npz_round_trip_is_numpys_format_and_reproducible(tmp_path, compress):
+    """Arrays of every kind read back by numpy unchanged; the same arrays give the same
+    bytes; compressed files are deflated and smaller than stored ones."""
+    import zipfile
+
+    from perfcap.io import load_npz, save_npz
+
+    rng = np.random.default_rng(0)
+    arrays = {
+        "points": rng.normal(size=(5000, 3)).astype(np.float32),
+        "part": rng.integers(0, 10, 5000),
+        "keep": rng.random(5000) > 0.5,
+        "method": np.array("huang2013"),
+        "empty": np.zeros((0, 3)),
+    }
+    first, second = tmp_path / "a.npz", tmp_path / "b.npz"
+    save_npz(first, arrays, compress=compress)
+    save_npz(second, arrays, compress=compress)
+    assert first.read_bytes() == second.read_bytes()
+    with np.load(first, allow_pickle=False) as data:
+        assert sorted(data.files) == sorted(arrays)
+        for key, value in arrays.items():
+            assert data[key].dtype == value.dtype and data[key].shape == value.shape
+            np.testing.assert_array_equal(data[key], value)
+    assert load_npz(first, required=("points",))["part"].tolist() == arrays["part"].tolist()
+    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    assert {e.compress_type for e in zipfile.ZipFile(first).infolist()} == {method}
+    if compress:
+        save_npz(tmp_path / "stored.npz", arrays, compress=False)
+        assert first.stat().st_size < 0.8 * (tmp_path / "stored.npz").stat().st_size

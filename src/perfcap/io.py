@@ -8,6 +8,7 @@ target and renamed into place only once it is whole.
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import tempfile
@@ -61,6 +62,11 @@ def _umask() -> int:
     return mask
 
 
+#: zlib level of compressed NPZ files. Float arrays barely compress: level 1 writes a
+#: frame's targets (25,000 points) in half the time of numpy's default 6, 3 % larger.
+DEFLATE_LEVEL = 1
+
+
 def save_npz(
     path: str | os.PathLike, arrays: Mapping[str, np.ndarray], compress: bool = True
 ) -> None:
@@ -73,14 +79,21 @@ def save_npz(
     arrays : mapping of str to array
         Contents; object arrays are refused so the file loads without pickle.
     compress : bool
-        Use zip deflate.
+        Use zip deflate, at level 1 (:data:`DEFLATE_LEVEL`).
     """
     for key, value in arrays.items():
         if np.asarray(value).dtype == object:
             raise TypeError(f"{path}: array {key!r} has dtype object; NPZ files are pickle-free")
-    writer = np.savez_compressed if compress else np.savez
-    with atomic_output(path) as tmp, open(tmp, "wb") as fh:
-        writer(fh, **{k: np.asarray(v) for k, v in arrays.items()})
+    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    with atomic_output(path) as tmp, zipfile.ZipFile(tmp, "w", allowZip64=True) as archive:
+        for key, value in arrays.items():
+            # A fixed date, as numpy's savez: the same arrays give the same bytes.
+            entry = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            data = io.BytesIO()
+            np.lib.format.write_array(data, np.asarray(value), allow_pickle=False)
+            archive.writestr(
+                entry, data.getbuffer(), compress_type=method, compresslevel=DEFLATE_LEVEL
+            )
 
 
 def load_npz(path: str | os.PathLike, required: tuple[str, ...] = ()) -> dict[str, np.ndarray]:

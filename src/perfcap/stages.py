@@ -404,6 +404,7 @@ def run_partition(
     dataset: dict | None = None,
     loaded=None,
     inputs: FrameInputs | None = None,
+    patches=None,
 ) -> None:
     """Stage ``partition``: classify one frame's hull points by body part.
 
@@ -430,6 +431,9 @@ def run_partition(
         ``model`` if already read (a track job over a block of frames reads it once).
     inputs : FrameInputs, optional
         The frame's views and hull if already read (:func:`read_frame_inputs`).
+    patches : perfcap.track.PatchModel, optional
+        The model's patch model if already made: its winding is the fit's (the same
+        faces), not computed again.
     """
     from perfcap.fit import load_fit
     from perfcap.hull import read_hull
@@ -454,7 +458,8 @@ def run_partition(
     if dataset is not None and margin is not None and motion is not None:
         have = inputs is not None and inputs.views is not None
         ds, masks = inputs.views if have else frame_views(dataset, frame)
-        supported = unexplained_support(h.vertices, ds.cameras, masks, prev, tm.faces, margin)
+        sign = patches.winding if patches is not None else None
+        supported = unexplained_support(h.vertices, ds.cameras, masks, prev, tm.faces, margin, sign)
     targets = partition_frame(
         h.vertices,
         h.normals,
@@ -601,6 +606,7 @@ def run_frame(
             dataset,
             loaded=loaded,
             inputs=inputs,
+            patches=patches,
         )
     parted = time.perf_counter()
     status = run_track(

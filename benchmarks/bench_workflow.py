@@ -13,13 +13,17 @@ and prints their ratio, with the per-job overhead of the hull and track jobs: th
 wall time (its ``benchmark:`` file) less the stage's own timer (the sum of a hull job's
 frames in its log, a hull job being a block of ``workflow.hull_frames`` frames; the sum
 of a track job's frames in its timing table, a block of ``workflow.chain_frames``).
-Absolute times differ up to 3x between machines of one kind; the ratio is measured in
-one run.
+Absolute times differ up to 3x between machines of one kind, and one machine's speed
+drifts: the ratio is taken within a pair of runs made one after the other.
 
 Sequences: the demo (jumping jacks, 10 frames, 8 views at 640x480) and 8 views at
 1000x1000 (``--frames``, default 30, of the kick).
 
-Usage: ``python benchmarks/bench_workflow.py [--frames 30] [--quick] [--chain-frames N]``
+Each figure is the median of ``--repeat`` pairs of runs (3), the ratio taken within each
+pair.
+
+Usage: ``python benchmarks/bench_workflow.py [--frames 30] [--quick] [--chain-frames N]
+[--repeat 3]``
 """
 
 from __future__ import annotations
@@ -109,19 +113,31 @@ def job_seconds(tsv: Path) -> float:
     return float(tsv.read_text().splitlines()[1].split("\t")[0])
 
 
-def measure(name: str, synth: dict, chain: int | None = None) -> None:
+def measure(name: str, synth: dict, chain: int | None = None, repeat: int = 3) -> None:
+    """Print the sequence's in-process and workflow seconds per frame and their ratio,
+    over ``repeat`` pairs of runs (in process, then workflow: each ratio is taken within
+    its pair, so a drift of the machine's speed between pairs does not move it)."""
+    memory, flow, overhead = [], [], {"hull": [], "track": []}
     with tempfile.TemporaryDirectory(prefix="bench_workflow_") as tmp:
         root = Path(tmp)
         path = make_dataset(root, synth)
-        memory = in_process(path)
-        flow, overhead = workflow(path, root / "work", synth["frames"], chain)
+        for i in range(repeat):
+            memory.append(in_process(path))
+            seconds, jobs = workflow(path, root / f"work{i}", synth["frames"], chain)
+            flow.append(seconds)
+            for stage, values in jobs.items():
+                overhead[stage] += values
+    ratio = np.array(flow) / np.array(memory)
     print(
         f"\n{name}: {synth['frames']} frames, {synth['cameras']} views at "
-        f"{synth['width']}x{synth['height']} ({synth['motion']})"
+        f"{synth['width']}x{synth['height']} ({synth['motion']}), median of {repeat} pairs"
     )
-    print(f"  in process (model, hull, partition, track)  {memory:6.2f} s per frame")
-    print(f"  snakemake --cores 2 to the last fit          {flow:6.2f} s per frame")
-    print(f"  workflow / in process                        {flow / memory:6.2f}")
+    print(f"  in process (model, hull, partition, track)  {np.median(memory):6.2f} s per frame")
+    print(f"  snakemake --cores 2 to the last fit          {np.median(flow):6.2f} s per frame")
+    print(
+        f"  workflow / in process                        {np.median(ratio):6.2f} "
+        f"(pairs {', '.join(f'{r:.2f}' for r in ratio)})"
+    )
     for stage, values in overhead.items():
         print(
             f"  per-job overhead, {stage:<6} median {np.median(values):5.2f} s, "
@@ -136,12 +152,13 @@ def main() -> None:
     parser.add_argument(
         "--chain-frames", type=int, help="frames per track job (default: the config's, 10)"
     )
+    parser.add_argument("--repeat", type=int, default=3, help="pairs of runs per sequence")
     args = parser.parse_args()
     demo = {"motion": "jumping_jacks", "frames": 10, "cameras": 8, "width": 640, "height": 480}
-    measure("demo", demo, args.chain_frames)
+    measure("demo", demo, args.chain_frames, args.repeat)
     if not args.quick:
         large = {"motion": "kick", "frames": args.frames, "cameras": 8}
-        measure("large", {**large, "width": 1000, "height": 1000}, args.chain_frames)
+        measure("large", {**large, "width": 1000, "height": 1000}, args.chain_frames, args.repeat)
 
 
 if __name__ == "__main__":

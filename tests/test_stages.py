@@ -332,3 +332,20 @@ def test_a_block_reads_ahead_the_frame_it_fits_next(chain: Path, tmp_path):
         block(out)
     assert "\n" not in str(error.value)
     assert (out / "f1.npz").exists() and not (out / "t2.npz").exists()
+
+
+def test_a_hull_block_writes_each_frames_hull_as_a_frame_alone(chain: Path, tmp_path):
+    """`run_hulls` (a hull job over a block of frames) writes the files `perfcap hull`
+    writes frame by frame, bit for bit; frames and outputs of different lengths are one
+    line naming both counts."""
+    from perfcap.config import section_defaults
+    from perfcap.stages import run_hulls
+
+    carve_frame_2(chain)
+    params = {**section_defaults("hull"), "voxel_size": 0.015}
+    outs = [tmp_path / "000001.ply", tmp_path / "000002.ply"]
+    run_hulls(block_spec(chain.parents[1] / "ds"), [1, 2], params, outs)
+    for frame, out in zip((1, 2), outs, strict=True):
+        assert out.read_bytes() == (chain / "hull" / f"{frame:06d}.ply").read_bytes()
+    with pytest.raises(InputError, match=r"^hull: 2 frames but 1 outputs$"):
+        run_hulls(block_spec(chain.parents[1] / "ds"), [1, 2], params, outs[:1])

@@ -485,6 +485,14 @@ def test_an_open_mesh_is_named(kicking: Path, tmp_path: Path):
     )
 
 
+def test_a_non_manifold_mesh_is_named(kicking: Path, tmp_path: Path):
+    # A face added twice, both ways: its three edges are in four faces, none open.
+    root = with_model(kicking, tmp_path, lambda v, f, j: (v, np.vstack([f, f[:1], f[:1, ::-1]]), j))
+    assert model_errors(root) == [
+        f"{root / 'model' / 'mesh.ply'}: the mesh is not manifold (3 edges in more than two faces)"
+    ]
+
+
 def test_a_mesh_with_a_flipped_face_is_named(kicking: Path, tmp_path: Path):
     def flip(v, f, j):
         f[100] = f[100, ::-1]

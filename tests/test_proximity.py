@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
+from perfcap import proximity
 from perfcap.body import load_body
 from perfcap.proximity import (
     closest_on_triangles,
@@ -70,7 +71,7 @@ def test_closest_points_on_the_body_are_exact():
     np.testing.assert_allclose(distance, theirs, atol=1e-4)
 
 
-def test_signed_distances_of_a_rig_agree_with_trimesh_inside_and_out():
+def test_signed_distances_of_a_rig_agree_with_trimesh_inside_and_out(monkeypatch):
     """The body's joints (inside, the neck's a few mm out), the same 30 cm up and 5 cm to
     the side, and points around the body: trimesh's signed distance (positive inside), to
     its precision (its closest-point search is not always exact)."""
@@ -86,6 +87,11 @@ def test_signed_distances_of_a_rig_agree_with_trimesh_inside_and_out():
     np.testing.assert_array_equal(np.sign(ours), np.sign(theirs))
     assert np.all(np.abs(ours) <= np.abs(theirs) + 1e-12)
     np.testing.assert_allclose(ours, theirs, atol=1e-5)
+    # Through the index (a mesh past the brute-force size): the same distances.
+    monkeypatch.setattr(proximity, "BRUTE_FORCE_FACES", 10)
+    np.testing.assert_allclose(
+        signed_distances(points, body.vertices, body.faces), ours, atol=1e-12
+    )
 
 
 def test_winding_numbers_are_one_inside_zero_outside_and_between_at_a_hole():

@@ -187,9 +187,12 @@ def model_problems(model, where: Path) -> list[str]:
     # Closed: every edge in two faces. Consistently oriented: in opposite directions.
     directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     _, counts = np.unique(np.sort(directed, axis=1), axis=0, return_counts=True)
-    if np.any(counts != 2):
+    if np.any(counts == 1):
         boundary = int(np.count_nonzero(counts == 1))
         return [f"{where}: the mesh is not closed ({boundary} boundary edges)"]
+    if np.any(counts > 2):
+        shared = int(np.count_nonzero(counts > 2))
+        return [f"{where}: the mesh is not manifold ({shared} edges in more than two faces)"]
     if len(np.unique(directed, axis=0)) != len(directed):
         return [f"{where}: the faces are not consistently oriented"]
     volume = mesh_volume(np.asarray(model.vertices, dtype=np.float64), faces)

@@ -89,6 +89,8 @@ def save_npz(
         for key, value in arrays.items():
             # A fixed date, as numpy's savez: the same arrays give the same bytes.
             entry = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            # Serialised in memory first (a copy of the array): writestr takes the level,
+            # where Python 3.11's ZipFile.open takes it only through a private attribute.
             data = io.BytesIO()
             np.lib.format.write_array(data, np.asarray(value), allow_pickle=False)
             archive.writestr(

@@ -200,11 +200,17 @@ def winding_numbers(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray)
     return out
 
 
+#: Above this many triangles (a scanned mesh), :func:`signed_distances` finds the
+#: closest points through :func:`closest_points`' index instead of testing them all.
+BRUTE_FORCE_FACES = 100_000
+
+
 def signed_distances(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Distance of each point to a closed mesh's surface, positive inside.
 
-    Every triangle is tested against every point: for a few points (a rig's joints),
-    not for a cloud (use :func:`closest_points`, with its index).
+    For a few points against a mesh of up to :data:`BRUTE_FORCE_FACES` triangles (a
+    rig's joints on a tracking model), every triangle is tested against every point, with
+    no index to build; beyond, the distances are :func:`closest_points`'.
 
     Parameters
     ----------
@@ -218,15 +224,19 @@ def signed_distances(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
         Positive where the winding number (:func:`winding_numbers`) is above 1/2.
     """
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    corners = np.asarray(vertices, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
-    a, b, c = np.moveaxis(corners, 1, 0)
-    distance = np.array(
-        [
-            np.linalg.norm(
-                closest_on_triangles(np.broadcast_to(p, a.shape), a, b, c) - p, axis=1
-            ).min()
-            for p in points
-        ]
-    )
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(faces) > BRUTE_FORCE_FACES:
+        distance = closest_points(points, vertices, faces)[1]
+    else:
+        corners = np.asarray(vertices, dtype=np.float64)[faces]
+        a, b, c = np.moveaxis(corners, 1, 0)
+        distance = np.array(
+            [
+                np.linalg.norm(
+                    closest_on_triangles(np.broadcast_to(p, a.shape), a, b, c) - p, axis=1
+                ).min()
+                for p in points
+            ]
+        )
     inside = winding_numbers(points, vertices, faces) > 0.5
     return np.where(inside, distance, -distance)

@@ -1182,8 +1182,10 @@ def frame_seconds(path: PathLike, frame: int) -> float:
 def stage_seconds(benchmark_files: list[PathLike]) -> dict[str, dict[str, float]]:
     """Seconds per job of each stage from Snakemake ``benchmark:`` TSV files.
 
-    The stage is the folder under ``benchmarks/`` (``hull/000001.tsv`` -> ``hull``) or
-    the file stem for once-per-dataset stages (``model.tsv`` -> ``model``).
+    The stage is the folder under ``benchmarks/`` (``hull/000001-000005.tsv`` -> ``hull``)
+    or the file stem for once-per-dataset stages (``model.tsv`` -> ``model``). A hull or
+    track job is a block of frames (``workflow.hull_frames``, ``workflow.chain_frames``):
+    its seconds are the block's.
 
     Returns
     -------

@@ -11,8 +11,9 @@ Usage::
 Per motion and method it prints: mean joint error (14 joints, mm), mean and p95 surface
 error (mm), silhouette overlap error (the fitted mesh rendered into every view against
 the observed silhouettes, %), the largest per-part bone-length standard deviation (cm),
-the median seconds per frame of the track stage (inside the process) with its E-step /
-silhouette term / assembly / solve split, iterations per frame, the drift ratio (mean
+the median seconds per frame of the track stage (inside the process: the fit and the
+refinement of its surface) with its E-step / silhouette term / assembly / solve /
+refinement split, iterations per frame, the drift ratio (mean
 joint error of the last 10 frames over the first 10) and the statuses.
 
 ``--suite issue`` runs the tables of the tracking issue: clean 8-view sequences,
@@ -52,9 +53,13 @@ from perfcap.skeleton import JOINT_NAMES, PART_NAMES
 from perfcap.stages import frame_masks
 from perfcap.synth import write_synthetic_dataset
 
+#: The timed parts of a frame's track stage (``FitResult.timings``).
+PARTS = ("e_step", "silhouette", "assembly", "solve", "refine")
+
 HEADER = (
     f"{'motion':<14}{'method':<14}{'joint mm':>9}{'surf mm':>8}{'p95 mm':>8}{'overlap %':>10}"
-    f"{'bone cm':>8}{'s/frame':>8}{'e-step':>7}{'silh':>7}{'assem':>7}{'solve':>7}{'iters':>6}"
+    f"{'bone cm':>8}{'s/frame':>8}{'e-step':>7}{'silh':>7}{'assem':>7}{'solve':>7}{'refine':>7}"
+    f"{'iters':>6}"
     f"{'drift':>6}  status"
 )
 
@@ -110,10 +115,9 @@ def evaluate_sequence(ds, method: str, overrides: dict, overlap: bool = True) ->
                 np.nanmean(overlap_errors(ds.cameras, fit.vertices, faces, masks))
             )
             uncovered.append(uncovered_share(ds.cameras, fit.vertices, faces, masks))
-        rows["secs"].append(fit.seconds)
-        rows["parts"].append(
-            [fit.timings.get(k, 0.0) for k in ("e_step", "silhouette", "assembly", "solve")]
-        )
+        # The fit and the refinement of its surface (track.refine_iterations): the stage.
+        rows["secs"].append(fit.seconds + fit.timings.get("refine", 0.0))
+        rows["parts"].append([fit.timings.get(k, 0.0) for k in PARTS])
         rows["iters"].append(fit.iterations)
         statuses.append(fit.status)
         joints.append(fit.state.joints)
@@ -211,7 +215,8 @@ def row(motion: str, method: str, m: dict) -> str:
     return (
         f"{motion:<14}{method:<14}{1000 * m['joint']:9.1f}{1000 * m['surf']:8.1f}"
         f"{1000 * m['p95']:8.1f}{m['overlap']:10.2f}{100 * m['bone_sd']:8.2f}{m['secs']:8.3f}"
-        f"{br[0]:7.3f}{br[1]:7.3f}{br[2]:7.3f}{br[3]:7.3f}{m['iters']:6.1f}{m['drift']:6.2f}"
+        f"{br[0]:7.3f}{br[1]:7.3f}{br[2]:7.3f}{br[3]:7.3f}{br[4]:7.3f}{m['iters']:6.1f}"
+        f"{m['drift']:6.2f}"
         f"  {m['status']}"
     )
 

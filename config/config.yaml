@@ -138,6 +138,8 @@ track:
   lambda_s: 30.0
   lambda_u: 0.0
   silhouette_px: 2.0
+  refine_iterations: 2
+  refine_smoothness: 4.0
 
 # First-frame registration of the built-in body, for datasets without a model/ folder.
 register:

@@ -83,6 +83,42 @@ def test_corrupt_fit_is_named(chain: Path, tmp_path: Path):
         load_fit(bad)
 
 
+def test_the_fit_keeps_the_trackers_surface_and_the_partition_follows_it(
+    chain: Path, tmp_path: Path
+):
+    """The fit's surface (NPZ ``vertices`` and the PLY) is refined toward the silhouettes;
+    ``tracked_vertices`` is the patches' own, and the next frame's partition reads that:
+    a fit whose refined surface is moved 1 m gives the same targets. A fit written without
+    refinement reads its vertices as the tracked surface; a mismatched one is named."""
+    from perfcap.io import read_mesh, save_npz
+    from perfcap.stages import run_partition
+
+    carve_frame_2(chain)
+    fit = load_fit(chain / "fit" / "000001.npz")
+    moved = np.linalg.norm(fit["vertices"] - fit["tracked_vertices"], axis=1)
+    assert 0 < np.median(moved) < 0.01 and moved.max() < 0.05
+    np.testing.assert_allclose(read_mesh(chain / "fit" / "000001.ply")[0], fit["vertices"])
+    hull, model = chain / "hull" / "000002.ply", chain / "model.npz"
+    raw = dict(np.load(chain / "fit" / "000001.npz"))
+    elsewhere = tmp_path / "elsewhere.npz"
+    save_npz(elsewhere, {**raw, "vertices": raw["vertices"] + np.float32(1.0)})
+    targets = {}
+    for name, previous in (("fit", chain / "fit" / "000001.npz"), ("moved", elsewhere)):
+        out = tmp_path / f"{name}_targets.npz"
+        run_partition(hull, model, previous, None, 2, {}, out)
+        targets[name] = out.read_bytes()
+    assert targets["fit"] == targets["moved"]
+    plain = tmp_path / "plain.npz"
+    save_npz(plain, {k: v for k, v in raw.items() if k != "tracked_vertices"})
+    np.testing.assert_array_equal(load_fit(plain)["tracked_vertices"], load_fit(plain)["vertices"])
+    bad = tmp_path / "bad.npz"
+    save_npz(bad, {**raw, "tracked_vertices": raw["tracked_vertices"][:-1]})
+    n = len(raw["vertices"])
+    message = rf"^{bad}: tracked_vertices must have shape \({n}, 3\) like the model, got"
+    with pytest.raises(InputError, match=message):
+        load_fit(bad, n)
+
+
 def test_empty_hull_flows_through(chain: Path, tmp_path: Path):
     """A frame whose hull is empty gives empty targets and keeps the previous fit."""
     from perfcap.dataset import open_dataset

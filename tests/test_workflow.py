@@ -421,11 +421,13 @@ def test_the_real_crane_tracks_from_calibration_and_silhouettes_alone(tmp_path: 
     assert summary["frames"] == 20
     assert set(summary["status"]) <= {"reference", "ok", "retried", "reregistered"}
     metrics = summary["metrics"]
-    # Measured (benchmarks/bench_register.py): the seven fitted views 4.3 %, Camera1
-    # 8.3 % (frames 0-13 stay near 3.3 % and 7.5 %; the fast knee lift of frames 15-19
-    # doubles both). The bars (8 views fitted < 4 %, Camera1 < 8 %) are not all met.
-    assert metrics["overlap_pct"]["mean"] < 5.5
-    assert metrics["holdout_overlap"]["mean"] < 10.0
+    # Measured (benchmarks/bench_register.py): the seven fitted views 3.03 %, Camera1
+    # 7.59 % (4.39 % and 8.52 % before each tracked surface was refined toward the
+    # silhouettes, track.refine_iterations). The bars: < 4 % fitted (all 8 views
+    # fitted: 2.89 %), Camera1 < 8 %. The run is deterministic (seeded, single-threaded
+    # solves), so the bar itself is the bound.
+    assert metrics["overlap_pct"]["mean"] < 4.0
+    assert metrics["holdout_overlap"]["mean"] < 8.0
     registered = json.loads((tmp_path / "results/crane/model/register.json").read_text())
     assert registered["mean_overlap_pct"] < 4.5
 

@@ -4,6 +4,10 @@ NPZ keys (float32 on disk, no pickle):
 
 ``vertices (V, 3)``
     The fitted surface, model topology (also in the PLY).
+``tracked_vertices (V, 3)``, optional
+    The tracker's own surface (its patches blended) when ``vertices`` is its refinement
+    toward the silhouettes (``track.refine_iterations``); the next frame's partition
+    starts from it. :func:`load_fit` gives ``vertices`` here when it is absent.
 ``joints (15, 3)``
     Joint positions, canonical order.
 ``patch_R (Np, 3, 3)``, ``patch_t (Np, 3)``
@@ -92,17 +96,21 @@ def load_fit(path: str | os.PathLike, n_vertices: int | None = None) -> dict[str
     out = dict(data)
     for key in ("vertices", "joints", "patch_R", "patch_t"):
         out[key] = data[key].astype(np.float64)
+    tracked = data.get("tracked_vertices")
+    out["tracked_vertices"] = out["vertices"] if tracked is None else tracked.astype(np.float64)
     if out["joints"].shape != (15, 3):
         raise InputError(f"{path}: joints must have shape (15, 3), got {out['joints'].shape}")
-    if n_vertices is not None and out["vertices"].shape != (n_vertices, 3):
-        raise InputError(
-            f"{path}: vertices must have shape ({n_vertices}, 3) like the model, "
-            f"got {out['vertices'].shape}"
-        )
+    for key in ("vertices", "tracked_vertices"):
+        expected = (n_vertices, 3) if n_vertices is not None else out["vertices"].shape
+        if out[key].shape != expected:
+            raise InputError(
+                f"{path}: {key} must have shape ({expected[0]}, 3) like the "
+                f"{'model' if n_vertices is not None else 'vertices'}, got {out[key].shape}"
+            )
     Np = len(out["patch_t"])
     if out["patch_R"].shape != (Np, 3, 3) or out["patch_t"].shape != (Np, 3):
         raise InputError(f"{path}: patch_R and patch_t must have shapes (Np, 3, 3) and (Np, 3)")
-    for key in ("vertices", "joints", "patch_R", "patch_t"):
+    for key in ("vertices", "tracked_vertices", "joints", "patch_R", "patch_t"):
         if not np.all(np.isfinite(out[key])):
             raise InputError(f"{path}: {key} has non-finite values")
     out["status"] = str(data["status"])

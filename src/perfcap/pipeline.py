@@ -121,7 +121,8 @@ def track_sequence(
             articulated = fit.extra
         else:
             use = opts.method == "huang2013" and opts.lambda_s > 0  # the baselines never do
-            fields = distance_fields(dataset.cameras, masks) if use or opts.recover else None
+            read = opts.recover or (opts.method == "huang2013" and opts.refine_iterations > 0)
+            fields = distance_fields(dataset.cameras, masks) if use or read else None
             fit = tr.track_frame(pm, tg, state, opts, fields if use else None)
             if opts.recover:
                 fit = recover_if_lost(
@@ -149,9 +150,10 @@ def track_sequence(
                     frame,
                     fields if use else None,
                 )
+            fit = tr.refine_output(fit, model.faces, fields, opts)
         t3 = time.perf_counter()
         state = fit.state
-        previous = [previous[-1], fit.vertices]
+        previous = [previous[-1], fit.surface]
         yield FrameOutput(
             frame,
             len(hull.vertices),

@@ -468,3 +468,52 @@ def uncovered_residuals(
     """
     pairs = uncovered_pairs(cameras, contours, positions, normals, faces, gate_px)
     return paired_residuals(cameras, *pairs, positions, scale_px)
+
+
+def contour_terms(
+    fields: Sequence[DistanceField],
+    positions: np.ndarray,
+    normals: np.ndarray,
+    faces: np.ndarray,
+    scale_px: float = 2.0,
+    gate_px: float = 50.0,
+    uncovered_weight: float = 1.0,
+) -> list[tuple[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]]:
+    """The two-sided contour residuals of a posed mesh: :func:`outside_residuals` and
+    :func:`uncovered_residuals`, each normalised to a mean.
+
+    Each side is a mean over everything it examined (satisfied pairs count as zeros):
+    the outside term over the rim (vertex, view) pairs, the uncovered term over the
+    observed contour pixels. Both energies are then mean squared contour distances in
+    m^2, comparable between datasets with different camera counts and resolutions.
+
+    Parameters
+    ----------
+    fields : sequence of DistanceField
+        The silhouettes, each with its camera and outer contour.
+    positions : (V, 3) float, metres
+    normals : (V, 3) float
+    faces : (F, 3) int
+    scale_px : float
+        Cauchy scale of both sides, pixels.
+    gate_px : float
+        Farthest uncovered contour pixel paired with the outline.
+    uncovered_weight : float
+        Weight of the uncovered side relative to the outside one.
+
+    Returns
+    -------
+    list of (name, (vertex, offset, direction, weight))
+        ``outside`` then ``uncovered``; offsets in metres, directions unit.
+    """
+    v, s, m, w, rim_weight = outside_residuals(fields, positions, normals, scale_px)
+    cameras = [f.camera for f in fields]
+    contours = [f.contour for f in fields]
+    v2, s2, m2, w2 = uncovered_residuals(
+        cameras, contours, positions, normals, faces, scale_px, gate_px
+    )
+    n_contour = sum(len(c) for c in contours)
+    return [
+        ("outside", (v, s, m, w / max(rim_weight, 1e-12))),
+        ("uncovered", (v2, s2, m2, uncovered_weight * w2 / max(n_contour, 1))),
+    ]

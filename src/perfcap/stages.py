@@ -448,10 +448,13 @@ def run_partition(
     )
 
     tm = load_model(model) if loaded is None else loaded
-    prev = load_fit(previous, tm.n_vertices)["vertices"]
+    # The tracker's own surfaces (not their refinement toward the silhouettes): the
+    # partition follows what the patches can reach.
+    prev = load_fit(previous, tm.n_vertices)["tracked_vertices"]
     motion = None
     if before_previous is not None:
-        motion = observed_motion(prev, load_fit(before_previous, tm.n_vertices)["vertices"])
+        older = load_fit(before_previous, tm.n_vertices)["tracked_vertices"]
+        motion = observed_motion(prev, older)
     h = inputs.hull if inputs is not None and inputs.hull is not None else read_hull(hull)
     supported = None
     margin = support_margin(params, tm.mean_edge)
@@ -530,8 +533,10 @@ class FrameInputs:
 
 def needs_fields(opts) -> bool:
     """Whether a fit with :class:`perfcap.track.TrackOptions` ``opts`` reads the
-    silhouettes' distance fields (the silhouette term, or the recovery of a lost frame)."""
-    return bool(opts.recover or (opts.method == "huang2013" and opts.lambda_s > 0))
+    silhouettes' distance fields (the silhouette term, the refinement of the surface, or
+    the recovery of a lost frame)."""
+    patches = opts.method == "huang2013"
+    return bool(opts.recover or (patches and (opts.lambda_s > 0 or opts.refine_iterations > 0)))
 
 
 def read_frame_inputs(
@@ -860,6 +865,8 @@ def track_articulated(tm, prev: dict, targets, opts):
     return SimpleNamespace(
         state=TrackState(R, t, fit.joints),
         vertices=fit.vertices,
+        surface=fit.vertices,
+        tracked_vertices=None,
         energy={"data": np.asarray(fit.energy), "total": np.asarray(fit.energy)},
         iterations=fit.iterations,
         seconds=fit.seconds,
@@ -930,7 +937,7 @@ def run_track(
     """
     from perfcap.fit import load_fit, save_fit
     from perfcap.model import load_model
-    from perfcap.track import TrackOptions, TrackState, patch_model, track_frame
+    from perfcap.track import TrackOptions, TrackState, patch_model, refine_output, track_frame
 
     tm = load_model(model) if loaded is None else loaded
     opts = TrackOptions(**params)
@@ -1005,6 +1012,10 @@ def run_track(
                     silhouettes,
                     options,
                 )
+        result = refine_output(result, tm.faces, fields, opts)
+    extra = dict(getattr(result, "extra", None) or {})
+    if result.tracked_vertices is not None:
+        extra["tracked_vertices"] = np.asarray(result.tracked_vertices, np.float32)
     save_fit(
         out_npz,
         out_ply,
@@ -1018,7 +1029,7 @@ def run_track(
         status=result.status,
         method=opts.method,
         frame=frame,
-        extra=getattr(result, "extra", None),
+        extra=extra,
     )
     logger.info(
         "track frame %d: %s after %d iterations in %.2f s",

@@ -225,6 +225,13 @@ class TrackOptions:
     silhouette_px : float
         Pixel scale of the silhouette term's Cauchy weight
         (:func:`perfcap.silhouette.outside_residuals`).
+    refine_iterations : int
+        Passes of the free-form refinement of each fitted surface toward the frame's
+        silhouettes (``huang2013``, :func:`refine_output`; 0: none). The patch
+        transforms and joints are the tracker's; only the surface written to the fit
+        is refined, and the next frame starts from the tracker's own surface.
+    refine_smoothness : float
+        Laplacian smoothness of the refinement's displacement, relative to the data.
     """
 
     method: str = "huang2013"
@@ -255,6 +262,8 @@ class TrackOptions:
     lambda_s: float = 30.0
     lambda_u: float = 0.0
     silhouette_px: float = 2.0
+    refine_iterations: int = 2
+    refine_smoothness: float = 4.0
 
     @classmethod
     def paper(cls, **changes) -> TrackOptions:
@@ -268,6 +277,7 @@ class TrackOptions:
             "stiffness_start": 1.0,
             "velocity": 0.0,
             "lambda_s": 0.0,
+            "refine_iterations": 0,
         }
         return cls(**{**base, **changes})
 
@@ -298,6 +308,10 @@ class TrackOptions:
             raise InputError("track.tangential_weight: must be in [0, 1]")
         if not self.silhouette_px > 0:
             raise InputError("track.silhouette_px: must be > 0")
+        if self.refine_iterations < 0:
+            raise InputError("track.refine_iterations: must be >= 0")
+        if not (np.isfinite(self.refine_smoothness) and self.refine_smoothness > 0):
+            raise InputError("track.refine_smoothness: must be finite and > 0")
         if self.stiffness_start < 1.0 or not 0.0 <= self.stiffness_decay <= 1.0:
             raise InputError("track.stiffness_start >= 1 and 0 <= track.stiffness_decay <= 1")
 
@@ -350,7 +364,11 @@ class FitResult:
         the conservative retry) or, set by the track stage, ``reregistered`` (lost, then
         registered again: :mod:`perfcap.recovery`).
     timings : dict of str to float
-        Seconds in the E-step, assembly and solve.
+        Seconds in the E-step, assembly and solve (and ``refine``, by
+        :func:`refine_output`).
+    tracked_vertices : (V, 3) float, metres, optional
+        The patches' own blended surface when ``vertices`` was refined toward the
+        silhouettes (:func:`refine_output`); None otherwise (they are ``vertices``).
     """
 
     state: TrackState
@@ -360,6 +378,12 @@ class FitResult:
     seconds: float
     status: str
     timings: dict[str, float] = field(default_factory=dict)
+    tracked_vertices: np.ndarray | None = None
+
+    @property
+    def surface(self) -> np.ndarray:
+        """The tracker's own surface, ``(V, 3)`` metres: what the next frame starts from."""
+        return self.vertices if self.tracked_vertices is None else self.tracked_vertices
 
 
 # --- the patch model seen by the tracker ----------------------------------------------
@@ -1662,3 +1686,49 @@ def track_frame(
     kept.seconds = result.seconds + (second.seconds if opts.retry else 0.0)
     kept.timings = dict(result.timings)
     return kept
+
+
+def refine_output(
+    result: FitResult, faces: np.ndarray, fields: Sequence | None, opts: TrackOptions
+) -> FitResult:
+    """A fit whose surface is refined toward the frame's silhouettes.
+
+    The patches are rigid pieces blended by the skinning, so the tracked surface takes a
+    pose only as well as the model's shape and skinning allow (a registered shape
+    slightly off, a shoulder when the arm is raised, clothes). A few passes of
+    :func:`perfcap.refinement.refine_surface` (``opts.refine_iterations``, Laplacian
+    smoothness ``opts.refine_smoothness``, Cauchy scale ``opts.silhouette_px``) move the
+    surface onto the silhouettes; the state (patch transforms, joints) stays the
+    tracker's, and so does :attr:`FitResult.surface`, which the next frame starts from.
+
+    Parameters
+    ----------
+    result : FitResult
+    faces : (F, 3) int
+        The model's triangles.
+    fields : sequence of perfcap.silhouette.DistanceField or None
+        The frame's silhouettes (none: the fit is returned as it is).
+    opts : TrackOptions
+        Only ``huang2013`` refines; the baselines keep their own surfaces.
+
+    Returns
+    -------
+    FitResult
+        With ``vertices`` refined and ``tracked_vertices`` the tracker's, and the
+        seconds of the refinement in ``timings["refine"]``.
+    """
+    if opts.method != "huang2013" or opts.refine_iterations == 0 or not fields:
+        return result
+    from perfcap.refinement import refine_surface
+
+    start = time.perf_counter()
+    surface = refine_surface(
+        result.vertices,
+        faces,
+        fields,
+        opts.refine_iterations,
+        opts.refine_smoothness,
+        opts.silhouette_px,
+    )
+    timings = {**result.timings, "refine": time.perf_counter() - start}
+    return replace(result, vertices=surface, tracked_vertices=result.vertices, timings=timings)

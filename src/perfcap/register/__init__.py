@@ -25,10 +25,10 @@ registered to the first frame. This module makes one from the shape space of
    (:func:`perfcap.silhouette.uncovered_residuals`). The hull, always too fat, adds a
    weak point-to-plane term that fades over the iterations; priors keep the shape near
    MakeHuman's average and the limbs untwisted.
-4. **Free-form refinement** (:func:`refine_surface`): a smooth displacement of every
-   vertex toward the same two-sided silhouette residuals (Laplacian smoothness, sparse
-   least squares), so that loose clothes, a skirt or hair become the subject's shape.
-   The skinning weights stay those of the body.
+4. **Free-form refinement** (:func:`perfcap.refinement.refine_surface`): a smooth
+   displacement of every vertex toward the same two-sided silhouette residuals
+   (Laplacian smoothness, sparse least squares), so that loose clothes, a skirt or hair
+   become the subject's shape. The skinning weights stay those of the body.
 
 The result (:class:`Registration`) is a reference model in the first frame's pose
 (tracking mesh, 15 joints, skinning weights), its rest-pose version, the fitted shape and
@@ -50,8 +50,8 @@ import numpy as np
 from perfcap.articulated import ArticulatedState
 from perfcap.cameras import Camera
 from perfcap.errors import InputError
+from perfcap.refinement import refine_surface
 from perfcap.register.fit import PoseShapeFit, fit_pose_shape, limit_violations
-from perfcap.register.refine import refine_surface
 from perfcap.register.search import (
     Hypothesis,
     bone_radii,
@@ -371,7 +371,15 @@ def register_frame(
     t0 = time.perf_counter()
     vertices = best.vertices
     if options.refine_iterations > 0:
-        vertices = refine_surface(vertices, best.subject.faces, obs, options)
+        vertices = refine_surface(
+            vertices,
+            best.subject.faces,
+            obs.fields,
+            options.refine_iterations,
+            options.smoothness,
+            options.silhouette_px,
+            options.gate,
+        )
     seconds["refine"] = time.perf_counter() - t0
     overlap = view_overlaps(obs.cameras, obs.masks, vertices, best.subject.faces)
     rest, rest_joints = unpose(best.subject, best.state, vertices)

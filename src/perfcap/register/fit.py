@@ -30,10 +30,7 @@ from perfcap.register.subject import (
 )
 from perfcap.rotations import log_so3
 from perfcap.shape import PARAMETER_RANGES, SEGMENTS, Shape
-from perfcap.silhouette import (
-    outside_residuals,
-    uncovered_residuals,
-)
+from perfcap.silhouette import contour_terms
 from perfcap.skeleton import PART_JOINTS
 
 if TYPE_CHECKING:
@@ -107,23 +104,13 @@ def silhouette_terms(
     options,
     uncovered_weight: float = 1.0,
 ) -> list[tuple[str, tuple]]:
-    """The two-sided silhouette residuals at the posed mesh.
-
-    Each side is a mean over everything it examined (satisfied pairs count as zeros):
-    the outside term over the rim (vertex, view) pairs, the uncovered term over the
-    observed contour pixels. Both energies are then mean squared contour distances in
-    m^2, comparable between datasets with different camera counts and resolutions.
-    """
-    v, s, m, w, rim_weight = outside_residuals(obs.fields, posed, normals, options.silhouette_px)
+    """The two-sided silhouette residuals at the posed mesh
+    (:func:`perfcap.silhouette.contour_terms`, gated at ``options.gate`` of the median
+    silhouette size)."""
     gate = float(options.gate * np.median(obs.sizes))
-    v2, s2, m2, w2 = uncovered_residuals(
-        obs.cameras, obs.contours, posed, normals, faces, options.silhouette_px, gate
+    return contour_terms(
+        obs.fields, posed, normals, faces, options.silhouette_px, gate, uncovered_weight
     )
-    n_contour = sum(len(c) for c in obs.contours)
-    return [
-        ("outside", (v, s, m, w / max(rim_weight, 1e-12))),
-        ("uncovered", (v2, s2, m2, uncovered_weight * w2 / max(n_contour, 1))),
-    ]
 
 
 def hull_term(

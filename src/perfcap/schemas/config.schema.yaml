@@ -107,6 +107,8 @@ $defs:
       lambda_s: {type: number, minimum: 0}
       lambda_u: {type: number, minimum: 0}
       silhouette_px: {type: number, exclusiveMinimum: 0}
+      refine_iterations: {type: integer, minimum: 0}
+      refine_smoothness: {type: number, exclusiveMinimum: 0}
   shape:
     type: object
     additionalProperties: false
@@ -364,6 +366,8 @@ properties:
       lambda_s: 30.0
       lambda_u: 0.0
       silhouette_px: 2.0
+      refine_iterations: 2
+      refine_smoothness: 4.0
   register:
     $ref: "#/$defs/register"
     description: first-frame registration of the built-in body (datasets without a model)

@@ -55,7 +55,8 @@ def test_the_refinement_recovers_a_sphere_from_its_silhouettes(sphere_views):
 
 def test_a_refinement_pass_solves_its_normal_equations(sphere_views):
     """One pass against a dense solve of the same least squares, assembled here from the
-    residuals: sum w (s + m . d_v)^2 + lam |L d|^2 + ANCHOR lam |d|^2."""
+    residuals: sum w (s + m . d_v)^2 + lam |L d|^2 + ANCHOR lam |d|^2 (the conjugate
+    gradients run to a tight tolerance here; the default stops earlier)."""
     start, faces, _, _, fields = sphere_views
     n = len(start)
     normals = vertex_normals(start, faces)
@@ -75,7 +76,7 @@ def test_a_refinement_pass_solves_its_normal_equations(sphere_views):
     L = np.kron(uniform_laplacian(n, faces).toarray(), np.eye(3))
     A = data + lam * (L.T @ L) + ANCHOR * lam * np.eye(3 * n)
     expected = start + np.linalg.solve(A, J.T @ b).reshape(n, 3)
-    got = refine_surface(start, faces, fields, 1, 4.0)
+    got = refine_surface(start, faces, fields, 1, 4.0, tolerance=1e-8)
     step = np.abs(expected - start).max()
     assert step > 1e-3
     assert np.abs(got - expected).max() < 1e-4 * step

@@ -422,7 +422,7 @@ def test_the_real_crane_tracks_from_calibration_and_silhouettes_alone(tmp_path: 
     assert set(summary["status"]) <= {"reference", "ok", "retried", "reregistered"}
     metrics = summary["metrics"]
     # Measured (benchmarks/bench_register.py): the seven fitted views 3.03 %, Camera1
-    # 7.59 % (4.39 % and 8.52 % before each tracked surface was refined toward the
+    # 7.61 % (4.39 % and 8.52 % before each tracked surface was refined toward the
     # silhouettes, track.refine_iterations). The bars: < 4 % fitted (all 8 views
     # fitted: 2.89 %), Camera1 < 8 %. The run is deterministic (seeded, single-threaded
     # solves), so the bar itself is the bound.

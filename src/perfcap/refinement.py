@@ -15,8 +15,13 @@ the refined vertices only replace the surface written to the fit.
 
 The normal equations are symmetric positive definite (the data's 3x3 blocks, the
 bi-Laplacian and a small pull of the displacement to zero), and solved by conjugate
-gradients with a Jacobi preconditioner: on a 5000-vertex body 0.1 s a pass against
-0.5-1.2 s for a sparse LU factorisation, to the same result within 1e-6 of the step.
+gradients with a Jacobi preconditioner to a relative residual of :data:`CG_TOLERANCE`.
+On a 5000-vertex body that is about 0.04 s a pass, against 0.4-1.2 s for a sparse LU
+factorisation. What the looser tolerance leaves is in the smooth modes that only the
+pull to zero holds, and the next pass re-linearises anyway: over 2 passes the surface
+and overlap errors are those of a solve to 1e-6 (kick, 8 views: 0.89 mm and 0.93 %; the
+crane with ``Camera1`` held out: 3.07 % and 7.68 % on ten frames), in 0.26 instead of
+0.34-0.38 s a frame.
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ from perfcap.silhouette import DistanceField, contour_terms
 ANCHOR = 1e-3
 
 #: Relative residual at which the conjugate gradients stop.
-CG_TOLERANCE = 1e-6
+CG_TOLERANCE = 1e-3
 
 
 def uniform_laplacian(n_vertices: int, faces: np.ndarray):
@@ -83,6 +88,7 @@ def refine_surface(
     smoothness: float,
     silhouette_px: float = 2.0,
     gate: float = 0.15,
+    tolerance: float = CG_TOLERANCE,
 ) -> np.ndarray:
     """A smooth displacement of every vertex toward the silhouettes.
 
@@ -109,6 +115,8 @@ def refine_surface(
     gate : float
         Largest distance from uncovered contour to the outline paired, as a fraction of
         the median silhouette size (:func:`silhouette_sizes`).
+    tolerance : float
+        Relative residual at which each pass's conjugate gradients stop.
 
     Returns
     -------
@@ -145,6 +153,6 @@ def refine_surface(
         A = _block_matrix(blocks) + smooth * lam + sp.identity(3 * n, format="csr") * (ANCHOR * lam)
         diagonal = A.diagonal()
         jacobi = LinearOperator(A.shape, matvec=lambda v, dg=diagonal: v / dg, dtype=np.float64)
-        d, _ = cg(A, rhs.ravel(), rtol=CG_TOLERANCE, maxiter=10 * n, M=jacobi)
+        d, _ = cg(A, rhs.ravel(), rtol=tolerance, maxiter=10 * n, M=jacobi)
         x = x + d.reshape(n, 3)
     return x

@@ -144,9 +144,7 @@ def test_the_refinement_never_changes_the_tracking(tmp_path):
     params.update(motion="kick", frames=4, cameras=6, width=320, height=240)
     write_synthetic_dataset(tmp_path / "kick", params, name="kick")
     ds = open_dataset(tmp_path / "kick")
-    runs = {
-        n: list(track_sequence(ds, track_options={"refine_iterations": n})) for n in (0, 2)
-    }
+    runs = {n: list(track_sequence(ds, track_options={"refine_iterations": n})) for n in (0, 2)}
     for plain, refined in zip(runs[0], runs[2], strict=True):
         for key in ("points", "part", "prob", "keep"):
             np.testing.assert_array_equal(plain.targets[key], refined.targets[key])

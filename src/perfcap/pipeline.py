@@ -150,7 +150,7 @@ def track_sequence(
                     frame,
                     fields if use else None,
                 )
-            fit = tr.refine_output(fit, model.faces, fields, opts)
+            fit = tr.refine_output(fit, model.faces, fields, opts, pm.winding)
         t3 = time.perf_counter()
         state = fit.state
         previous = [previous[-1], fit.surface]

@@ -89,6 +89,7 @@ def refine_surface(
     silhouette_px: float = 2.0,
     gate: float = 0.15,
     tolerance: float = CG_TOLERANCE,
+    sign: int = 0,
 ) -> np.ndarray:
     """A smooth displacement of every vertex toward the silhouettes.
 
@@ -117,6 +118,9 @@ def refine_surface(
         the median silhouette size (:func:`silhouette_sizes`).
     tolerance : float
         Relative residual at which each pass's conjugate gradients stop.
+    sign : int
+        :func:`perfcap.hull.winding` of the mesh, when it is closed (0: unknown): the
+        model is then rendered from the faces toward each camera only.
 
     Returns
     -------
@@ -135,7 +139,7 @@ def refine_surface(
     gate_px = float(gate * np.median(silhouette_sizes(fields)))
     for _ in range(iterations):
         normals = vertex_normals(x, faces)
-        parts = contour_terms(fields, x, normals, faces, silhouette_px, gate_px)
+        parts = contour_terms(fields, x, normals, faces, silhouette_px, gate_px, 1.0, sign)
         vertex, offset, direction, weight = (
             np.concatenate(c) for c in zip(*(p for _, p in parts), strict=True)
         )

@@ -452,12 +452,14 @@ def uncovered_residuals(
     faces: np.ndarray,
     scale_px: float = 2.0,
     gate_px: float = 50.0,
+    sign: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Linearised residuals pulling the model's outline out to uncovered silhouette contour.
 
-    :func:`uncovered_pairs` then :func:`paired_residuals`: every observed outer-contour
-    pixel that the rendered model does not cover pulls the nearest vertex of the
-    rendered outline toward it.
+    :func:`uncovered_pairs` (``sign``: the mesh's winding, to draw only the faces toward
+    each camera) then :func:`paired_residuals`: every observed outer-contour pixel that
+    the rendered model does not cover pulls the nearest vertex of the rendered outline
+    toward it.
 
     Returns
     -------
@@ -466,7 +468,7 @@ def uncovered_residuals(
     direction : (m, 3) float
     weight : (m,) float
     """
-    pairs = uncovered_pairs(cameras, contours, positions, normals, faces, gate_px)
+    pairs = uncovered_pairs(cameras, contours, positions, normals, faces, gate_px, sign)
     return paired_residuals(cameras, *pairs, positions, scale_px)
 
 
@@ -478,6 +480,7 @@ def contour_terms(
     scale_px: float = 2.0,
     gate_px: float = 50.0,
     uncovered_weight: float = 1.0,
+    sign: int = 0,
 ) -> list[tuple[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]]:
     """The two-sided contour residuals of a posed mesh: :func:`outside_residuals` and
     :func:`uncovered_residuals`, each normalised to a mean.
@@ -500,6 +503,9 @@ def contour_terms(
         Farthest uncovered contour pixel paired with the outline.
     uncovered_weight : float
         Weight of the uncovered side relative to the outside one.
+    sign : int
+        :func:`perfcap.hull.winding` of the mesh (0: not known to be closed): a closed
+        mesh is rendered from the faces toward each camera only.
 
     Returns
     -------
@@ -510,7 +516,7 @@ def contour_terms(
     cameras = [f.camera for f in fields]
     contours = [f.contour for f in fields]
     v2, s2, m2, w2 = uncovered_residuals(
-        cameras, contours, positions, normals, faces, scale_px, gate_px
+        cameras, contours, positions, normals, faces, scale_px, gate_px, sign
     )
     n_contour = sum(len(c) for c in contours)
     return [

@@ -1689,7 +1689,11 @@ def track_frame(
 
 
 def refine_output(
-    result: FitResult, faces: np.ndarray, fields: Sequence | None, opts: TrackOptions
+    result: FitResult,
+    faces: np.ndarray,
+    fields: Sequence | None,
+    opts: TrackOptions,
+    sign: int = 0,
 ) -> FitResult:
     """A fit whose surface is refined toward the frame's silhouettes.
 
@@ -1710,6 +1714,8 @@ def refine_output(
         The frame's silhouettes (none: the fit is returned as it is).
     opts : TrackOptions
         Only ``huang2013`` refines; the baselines keep their own surfaces.
+    sign : int
+        The model's winding (:attr:`PatchModel.winding`; 0: not closed).
 
     Returns
     -------
@@ -1729,6 +1735,7 @@ def refine_output(
         opts.refine_iterations,
         opts.refine_smoothness,
         opts.silhouette_px,
+        sign=sign,
     )
     timings = {**result.timings, "refine": time.perf_counter() - start}
     return replace(result, vertices=surface, tracked_vertices=result.vertices, timings=timings)

@@ -141,7 +141,9 @@ def test_empty_hull_flows_through(chain: Path, tmp_path: Path):
     )
     assert status == "no-targets"
     before, after = load_fit(previous), load_fit(out)
-    np.testing.assert_allclose(after["vertices"], before["vertices"], atol=1e-6)
+    # The tracker's surface is kept (the previous one was also refined toward its
+    # silhouettes; this frame has none to refine toward).
+    np.testing.assert_allclose(after["vertices"], before["tracked_vertices"], atol=1e-6)
     np.testing.assert_allclose(after["joints"], before["joints"], atol=1e-6)
 
 

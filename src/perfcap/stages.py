@@ -1031,12 +1031,14 @@ def run_track(
         frame=frame,
         extra=extra,
     )
+    refined = result.timings.get("refine") if result.timings else None
     logger.info(
-        "track frame %d: %s after %d iterations in %.2f s",
+        "track frame %d: %s after %d iterations in %.2f s%s",
         frame,
         result.status,
         result.iterations,
         result.seconds,
+        "" if refined is None else f", surface refined in {refined:.2f} s",
     )
     return result.status
 

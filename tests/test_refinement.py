@@ -113,7 +113,7 @@ def test_the_tracked_surface_is_refined_around_an_unchanged_pose():
     targets = tr.partitioned_targets(parted)
     fit = tr.track_frame(pm, targets, tr.rest_state(pm, model.joints), opts, fields)
     assert fit.status == "ok" and fit.tracked_vertices is None
-    refined = tr.refine_output(fit, model.faces, fields, opts)
+    refined = tr.refine_output(fit, pm, fields, opts)
     assert refined.state is fit.state
     np.testing.assert_array_equal(refined.tracked_vertices, fit.vertices)
     np.testing.assert_array_equal(refined.surface, fit.vertices)
@@ -126,9 +126,9 @@ def test_the_tracked_surface_is_refined_around_an_unchanged_pose():
     assert e1 < 0.85 * e0 and e1 < 0.0025, (e0, e1)
     # Off (0 passes), for a baseline, or without silhouettes: the fit as it was.
     for off, views in ((tr.TrackOptions(refine_iterations=0), fields), (opts, None)):
-        assert tr.refine_output(fit, model.faces, views, off) is fit
+        assert tr.refine_output(fit, pm, views, off) is fit
     baseline = tr.TrackOptions(method="cagniart2010")
-    assert tr.refine_output(fit, model.faces, fields, baseline) is fit
+    assert tr.refine_output(fit, pm, fields, baseline) is fit
 
 
 def test_the_refinement_never_changes_the_tracking(tmp_path):

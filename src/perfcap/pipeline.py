@@ -70,7 +70,7 @@ def track_sequence(
     )
     from perfcap.recovery import recover_if_lost, recover_limbs
     from perfcap.silhouette import distance_fields
-    from perfcap.stages import frame_masks, track_articulated
+    from perfcap.stages import frame_masks, needs_fields, track_articulated
 
     frames = list(dataset.frames if frames is None else frames)
     if not frames:
@@ -121,8 +121,7 @@ def track_sequence(
             articulated = fit.extra
         else:
             use = opts.method == "huang2013" and opts.lambda_s > 0  # the baselines never do
-            read = opts.recover or (opts.method == "huang2013" and opts.refine_iterations > 0)
-            fields = distance_fields(dataset.cameras, masks) if use or read else None
+            fields = distance_fields(dataset.cameras, masks) if needs_fields(opts) else None
             fit = tr.track_frame(pm, tg, state, opts, fields if use else None)
             if opts.recover:
                 fit = recover_if_lost(
@@ -150,7 +149,7 @@ def track_sequence(
                     frame,
                     fields if use else None,
                 )
-            fit = tr.refine_output(fit, model.faces, fields, opts, pm.winding)
+            fit = tr.refine_output(fit, pm, fields, opts)
         t3 = time.perf_counter()
         state = fit.state
         previous = [previous[-1], fit.surface]

@@ -62,6 +62,23 @@ def uniform_laplacian(n_vertices: int, faces: np.ndarray):
     return sp.identity(n_vertices, format="csr") - sp.diags(1.0 / degree) @ A
 
 
+def smoothness_matrix(n_vertices: int, faces: np.ndarray):
+    """The refinement's smoothness ``L^T L`` on each coordinate of a displacement.
+
+    It depends on the faces only: a tracker refining every frame of one model makes it
+    once (:attr:`perfcap.track.PatchModel.smoothness`).
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix, (3V, 3V)
+        Rows and columns ``3 v + k`` (vertex ``v``, coordinate ``k``).
+    """
+    import scipy.sparse as sp
+
+    L = uniform_laplacian(n_vertices, faces)
+    return sp.kron((L.T @ L).tocsr(), sp.identity(3), format="csr")
+
+
 def silhouette_sizes(fields: Sequence[DistanceField]) -> np.ndarray:
     """Larger side of each silhouette's bounding box, ``(n_views,)`` float, pixels."""
     sizes = [
@@ -90,6 +107,7 @@ def refine_surface(
     gate: float = 0.15,
     tolerance: float = CG_TOLERANCE,
     sign: int = 0,
+    smooth=None,
 ) -> np.ndarray:
     """A smooth displacement of every vertex toward the silhouettes.
 
@@ -121,6 +139,8 @@ def refine_surface(
     sign : int
         :func:`perfcap.hull.winding` of the mesh, when it is closed (0: unknown): the
         model is then rendered from the faces toward each camera only.
+    smooth : scipy.sparse matrix, optional
+        :func:`smoothness_matrix` of the faces, if already made.
 
     Returns
     -------
@@ -134,8 +154,8 @@ def refine_surface(
     if iterations <= 0 or not fields:
         return x
     n = len(x)
-    L = uniform_laplacian(n, faces)
-    smooth = sp.kron((L.T @ L).tocsr(), sp.identity(3), format="csr")
+    if smooth is None:
+        smooth = smoothness_matrix(n, faces)
     gate_px = float(gate * np.median(silhouette_sizes(fields)))
     for _ in range(iterations):
         normals = vertex_normals(x, faces)

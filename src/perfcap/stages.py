@@ -1012,7 +1012,7 @@ def run_track(
                     silhouettes,
                     options,
                 )
-        result = refine_output(result, tm.faces, fields, opts, pm.winding)
+        result = refine_output(result, pm, fields, opts)
     extra = dict(getattr(result, "extra", None) or {})
     if result.tracked_vertices is not None:
         extra["tracked_vertices"] = np.asarray(result.tracked_vertices, np.float32)

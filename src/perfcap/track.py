@@ -460,6 +460,14 @@ class PatchModel:
         """Sparsity pattern of the normal matrix (computed once per model)."""
         return system_layout(self.n_patches, self.pairs, self.bone_a, self.bone_b)
 
+    @cached_property
+    def smoothness(self):
+        """The surface refinement's smoothness matrix (:func:`refine_output`), made once
+        per model: :func:`perfcap.refinement.smoothness_matrix` of the faces."""
+        from perfcap.refinement import smoothness_matrix
+
+        return smoothness_matrix(len(self.vertices), self.faces)
+
 
 def rigidity_moments(
     vertices: np.ndarray,
@@ -1689,11 +1697,7 @@ def track_frame(
 
 
 def refine_output(
-    result: FitResult,
-    faces: np.ndarray,
-    fields: Sequence | None,
-    opts: TrackOptions,
-    sign: int = 0,
+    result: FitResult, pm: PatchModel, fields: Sequence | None, opts: TrackOptions
 ) -> FitResult:
     """A fit whose surface is refined toward the frame's silhouettes.
 
@@ -1708,14 +1712,13 @@ def refine_output(
     Parameters
     ----------
     result : FitResult
-    faces : (F, 3) int
-        The model's triangles.
+    pm : PatchModel
+        The model fitted: its faces, their winding and the refinement's smoothness
+        matrix (made once per model).
     fields : sequence of perfcap.silhouette.DistanceField or None
         The frame's silhouettes (none: the fit is returned as it is).
     opts : TrackOptions
         Only ``huang2013`` refines; the baselines keep their own surfaces.
-    sign : int
-        The model's winding (:attr:`PatchModel.winding`; 0: not closed).
 
     Returns
     -------
@@ -1730,12 +1733,13 @@ def refine_output(
     start = time.perf_counter()
     surface = refine_surface(
         result.vertices,
-        faces,
+        pm.faces,
         fields,
         opts.refine_iterations,
         opts.refine_smoothness,
         opts.silhouette_px,
-        sign=sign,
+        sign=pm.winding,
+        smooth=pm.smoothness,
     )
     timings = {**result.timings, "refine": time.perf_counter() - start}
     return replace(result, vertices=surface, tracked_vertices=result.vertices, timings=timings)

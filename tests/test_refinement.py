@@ -153,3 +153,23 @@ def test_the_refinement_never_changes_the_tracking(tmp_path):
         np.testing.assert_array_equal(plain.fit.vertices, refined.fit.tracked_vertices)
         assert plain.fit.tracked_vertices is None
         assert np.abs(refined.fit.vertices - plain.fit.vertices).max() > 1e-4
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "schema", "library"),
+    [
+        ("refine_iterations", -1, "is less than the minimum of 0", "must be >= 0"),
+        ("refine_smoothness", 0.0, "is less than or equal to the minimum of 0", "must be finite"),
+    ],
+)
+def test_bad_refinement_settings_are_named(key, value, schema, library):
+    """Each key is checked by the config schema (what `snakemake` and `perfcap --set`
+    read) and by TrackOptions (the library), each in one line naming it."""
+    from perfcap.config import section_defaults, validate_section
+    from perfcap.errors import InputError
+
+    params = {**section_defaults("track"), key: value}
+    with pytest.raises(InputError, match=rf"^track.{key}: {value} {schema}$"):
+        validate_section(params, "track")
+    with pytest.raises(InputError, match=rf"^track.{key}: {library}"):
+        tr.TrackOptions(**{key: value})

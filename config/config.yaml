@@ -113,6 +113,7 @@ track:
   method: huang2013
   lambda_d: 3.0
   lambda_r: 1.0
+  joint_rigidity: 0.1
   lambda_b: 10.0
   lambda_l: 100.0
   tangential_weight: 0.1

@@ -152,7 +152,8 @@ def stacked_residuals(pm, model, targets, assign, opts):
     """Every weighted residual of the energy, sample by sample, as a function of a state.
 
     Rigidity: per neighbour pair (k, l) and vertex v of P_k u P_l, ``sqrt(w) (x_k(v) -
-    x_l(v))`` with ``w = alpha_vk + alpha_vl``; data: per assignment ``sqrt(c) A^(1/2)
+    x_l(v))`` with ``w = alpha_vk + alpha_vl`` (times ``joint_rigidity`` when the two
+    patches lie on different parts); data: per assignment ``sqrt(c) A^(1/2)
     (x_k(v) - y)``; bone: per patch ``sqrt(kappa) (R beta0 + c + t - gamma J_a - (1 -
     gamma) J_b)``; skeleton: per joint pair ``|J_i - J_j| - L_ij`` and, for pelvis and
     neck, the joint in its children's Kabsch frame against the rest (written out here
@@ -166,6 +167,9 @@ def stacked_residuals(pm, model, targets, assign, opts):
     pair, vert = np.nonzero(member)
     alpha = model.blend_weights.toarray()
     w = alpha[vert, k[pair]] + alpha[vert, l_[pair]]
+    # Pairs across a joint (patches of two parts) weigh joint_rigidity.
+    across = model.patch_joint[k[pair]] != model.patch_joint[l_[pair]]
+    w = w * np.where(across, opts.joint_rigidity, 1.0)
     rig_scale = np.sqrt(opts.lambda_r * w / w.sum())[:, None]
     mu = opts.tangential_weight
     m = targets.normals[assign.target]
@@ -365,3 +369,59 @@ def test_the_silhouette_term_keeps_a_four_view_fit_inside_the_silhouettes(body, 
     assert s0 == 0.0 and s1 > 0.0, results  # off at lambda_s = 0
     assert o1 < 0.9 * o0, results
     assert e1 < e0, results
+
+
+# --- rigidity across joints ----------------------------------------------------------------
+
+
+def bent_elbow(model, weights, degrees: float):
+    """The reference body with its left forearm turned ``degrees`` forward of the upper
+    arm, posed by its skinning: vertices, normals and joints."""
+    from perfcap.articulated import pose_articulated
+    from perfcap.register.subject import set_direction, state_from_joints
+    from perfcap.skeleton import JOINT_NAMES
+
+    rest = np.asarray(model.joints, dtype=np.float64)
+    shoulder, elbow, wrist = (JOINT_NAMES.index(n) for n in ("shoulder_l", "elbow_l", "wrist_l"))
+    upper = rest[elbow] - rest[shoulder]
+    upper /= np.linalg.norm(upper)
+    forward = np.array([0.0, -1.0, 0.0])  # the body faces -Y
+    forward -= (forward @ upper) * upper
+    forward /= np.linalg.norm(forward)
+    turn = np.deg2rad(degrees)
+    direction = np.cos(turn) * upper + np.sin(turn) * forward
+    state = set_direction(state_from_joints(rest, rest), rest, elbow, wrist, direction)
+    vertices, joints, _ = pose_articulated(model.vertices, weights, rest, state)
+    return vertices, vertex_normals(vertices, model.faces), joints
+
+
+def test_a_bend_seen_only_at_the_hand_is_kept_by_the_soft_rigidity_across_joints(body, model):
+    """The left elbow bent 120 degrees from the reference, the forearm and upper arm
+    unseen (as a 4-view hull leaves a punching arm) and only the hand among the
+    targets: started from the true pose, the fit keeps it. At the paper's full
+    rigidity across the joint the residuals between the upper-arm and forearm patches
+    turn the forearm back toward the reference bend."""
+    from perfcap.fit import patch_transforms
+    from perfcap.skeleton import JOINT_NAMES
+
+    _, track = body
+    pm = tr.patch_model(model)
+    assert pm.pair_across.any() and not pm.pair_across.all()
+    across = pm.patch_part[pm.pairs[:, 0]] != pm.patch_part[pm.pairs[:, 1]]
+    np.testing.assert_array_equal(pm.pair_across, across)
+    vertices, normals, joints = bent_elbow(model, track.weights, 120.0)
+    wrist = JOINT_NAMES.index("wrist_l")
+    arm = np.isin(model.labels, [JOINT_NAMES.index("shoulder_l"), JOINT_NAMES.index("elbow_l")])
+    seen = (np.random.default_rng(0).random(len(vertices)) < 0.5) & (
+        ~arm | (track.weights[:, wrist] > 0.5)
+    )
+    targets = tr.unrestricted_targets(vertices[seen], normals[seen])
+    R, t = patch_transforms(model.vertices, vertices, model.vertex_patch, model.patch_centres)
+    start = tr.TrackState(R, t, joints.copy())
+    errors = {}
+    for weight in (0.1, 1.0):
+        fit = tr.fit_frame(pm, targets, start, tr.TrackOptions(joint_rigidity=weight))
+        errors[weight] = 1000 * np.linalg.norm(fit.state.joints - joints, axis=1)
+    # Measured: wrist 4.1 mm (every joint within 4.1) at 0.1; 32 mm at 1.
+    assert errors[0.1].max() < 10.0
+    assert errors[1.0][wrist] > 3 * errors[0.1][wrist]

@@ -46,6 +46,15 @@ noisy views; numbers are mean joint errors over 14 joints, 20-30 frames):
   every sequence (2 and 3 within 0.3 mm and 0.2 % overlap of each other), but the
   noisy 4-view jumping jacks lose track at 1 (28 mm) and 0.4 (74 mm): the default 3
   keeps a factor 2-3 from that edge.
+- **Soft rigidity across joints** (``joint_rigidity`` 0.1). The rigidity residuals of
+  two neighbouring patches on different parts resist their relative turn, so a bend
+  away from the reference pose costs energy that only the data can pay: where the data
+  are thin (a 4-view hull around a punching arm), the fit bends the limb back toward
+  the reference. From the true pose of such a frame, with only true-surface targets,
+  the elbow drifted 73 mm off at full weight and stayed within 10 mm at 0.1. The
+  skeleton terms hold the joint together. Fast boxing at 1.5x on 4 noisy views:
+  wrists and ankles 13.3 -> 12.3 mm, longest run over 10 cm 4 -> 1 frames; noisy
+  kicks 4.2 -> 2.8 mm.
 - **Stronger bone binding** (``lambda_b`` 10): the surface follows the rigid skeleton
   instead of dragging it (CMU clip 9.4 -> 8.1 mm, noisy kick 6.0 -> 5.1 mm).
 - **Stiff start** (``stiffness_start`` 16, halved per iteration): the first
@@ -152,6 +161,9 @@ class TrackOptions:
         default 3, 1, 10). Each term is a weighted mean; the data mean is rescaled by
         ``3 / (1 + 2 tangential_weight)`` so that it keeps the size of a point-to-point
         mean square whatever the metric.
+    joint_rigidity : float
+        Weight of the rigidity residuals of neighbouring patches on different parts
+        (across a joint), relative to the others; 1 is the paper's, default 0.1.
     lambda_l : float
         Weight of the skeleton term: the squared changes, in square metres, of the
         distances between the joints of each rigid part (the bones, and for pelvis and
@@ -237,6 +249,7 @@ class TrackOptions:
     method: str = "huang2013"
     lambda_d: float = 3.0
     lambda_r: float = 1.0
+    joint_rigidity: float = 0.1
     lambda_b: float = 10.0
     lambda_l: float = 100.0
     tangential_weight: float = 0.1
@@ -278,6 +291,7 @@ class TrackOptions:
             "velocity": 0.0,
             "lambda_s": 0.0,
             "refine_iterations": 0,
+            "joint_rigidity": 1.0,
         }
         return cls(**{**base, **changes})
 
@@ -289,6 +303,7 @@ class TrackOptions:
         for name in (
             "lambda_d",
             "lambda_r",
+            "joint_rigidity",
             "lambda_b",
             "lambda_l",
             "outlier_weight",
@@ -411,6 +426,8 @@ class PatchModel:
         Neighbouring patch pairs ``k < l``.
     pair_moments : dict of str to array
         Per-pair rigidity moments (see :func:`rigidity_moments`).
+    pair_across : (P,) bool
+        Pairs whose patches lie on different body parts (across a joint).
     bone_a, bone_b : (Np,) int
         Joint and bone child of each patch.
     gamma, kappa : (Np,) float
@@ -439,6 +456,7 @@ class PatchModel:
     blend_vals: np.ndarray
     pairs: np.ndarray
     pair_moments: dict
+    pair_across: np.ndarray
     bone_a: np.ndarray
     bone_b: np.ndarray
     gamma: np.ndarray
@@ -564,6 +582,7 @@ def patch_model(model) -> PatchModel:
     rows, cols, vals = blend.row.astype(np.int64), blend.col.astype(np.int64), blend.data
     patch = np.asarray(model.vertex_patch, dtype=np.int64)
     moments = rigidity_moments(model.vertices, model.patch_centres, patch, pairs, rows, cols, vals)
+    patch_part = np.asarray(model.patch_joint, dtype=np.int64)
     # The model's 10x10 part adjacency, re-indexed by joint for direct lookups.
     parts = np.asarray(PART_JOINTS)
     adjacency15 = np.zeros((N_JOINTS, N_JOINTS), dtype=bool)
@@ -573,12 +592,13 @@ def patch_model(model) -> PatchModel:
         normals=vertex_normals(model.vertices, model.faces),
         patch=patch,
         centres=np.asarray(model.patch_centres, dtype=np.float64),
-        patch_part=np.asarray(model.patch_joint, dtype=np.int64),
+        patch_part=patch_part,
         blend_rows=rows,
         blend_cols=cols,
         blend_vals=vals,
         pairs=pairs,
         pair_moments=moments,
+        pair_across=patch_part[pairs[:, 0]] != patch_part[pairs[:, 1]],
         bone_a=np.asarray(model.patch_joint, dtype=np.int64),
         bone_b=np.asarray(model.patch_child, dtype=np.int64),
         gamma=np.asarray(model.gamma, dtype=np.float64),
@@ -1235,13 +1255,15 @@ def normal_equations(
 
     if len(pm.pairs) and opts.lambda_r > 0:
         Hkk, Hll, Hkl, gk, gl, e = rigidity_blocks(pm, state)
-        W = pm.pair_moments["W"]
-        scale = opts.lambda_r / W.sum()
-        energy["rigidity"] = float(e.sum() / W.sum())
+        w = np.where(pm.pair_across, opts.joint_rigidity, 1.0)
+        W = max(float(np.sum(w * pm.pair_moments["W"])), 1e-300)
+        scale = opts.lambda_r / W
+        energy["rigidity"] = float(np.sum(w * e) / W)
         ends = np.concatenate(pm.pairs.T)
-        diag += scale * group_sum(ends, np.concatenate([Hkk, Hll]), Np)
-        pair += scale * Hkl
-        gp += scale * group_sum(ends, np.concatenate([gk, gl]), Np)
+        ww = np.concatenate([w, w])[:, None]
+        diag += scale * group_sum(ends, np.concatenate([Hkk, Hll]) * ww[:, :, None], Np)
+        pair += scale * Hkl * w[:, None, None]
+        gp += scale * group_sum(ends, np.concatenate([gk, gl]) * ww, Np)
 
     # Every vertex as its own patch predicts it: the data and silhouette residuals' x.
     positions = own_predictions(pm, state)[0]

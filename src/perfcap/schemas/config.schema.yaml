@@ -82,6 +82,7 @@ $defs:
       method: {type: string, enum: [huang2013, cagniart2010, articulated_icp]}
       lambda_d: {type: number, minimum: 0}
       lambda_r: {type: number, minimum: 0}
+      joint_rigidity: {type: number, minimum: 0}
       lambda_b: {type: number, minimum: 0}
       lambda_l: {type: number, minimum: 0}
       tangential_weight: {type: number, minimum: 0, maximum: 1}
@@ -341,6 +342,7 @@ properties:
       method: huang2013
       lambda_d: 3.0
       lambda_r: 1.0
+      joint_rigidity: 0.1
       lambda_b: 10.0
       lambda_l: 100.0
       tangential_weight: 0.1

@@ -113,6 +113,16 @@ def test_outside_fraction_and_lost_statuses():
     assert not is_lost("no-targets", True, fields, at, 0.01)
     assert not is_lost("ok", False, fields, at, 0.01)
     assert is_lost("ok", False, fields, at + [0.5, 0, 0], 0.01)
+    # A fit inside the silhouettes is lost when the partition rejected most of the hull.
+    assert is_lost("ok", False, fields, at, 0.01, rejected=0.9)
+    assert not is_lost("ok", False, fields, at, 0.01, rejected=0.5)
+
+
+def test_rejected_share_counts_the_distance_outliers():
+    from perfcap.partition import rejected_share
+
+    assert rejected_share({"part": np.array([0, -1, 3, -1])}) == 0.5
+    assert rejected_share({"part": np.zeros(0, np.int32)}) == 0.0
 
 
 def _sphere(radius: float):
@@ -266,3 +276,36 @@ def test_a_lost_forearm_is_found_again(jump, monkeypatch):
     assert fit.status == "limb-recovered"
     assert wrist_err < 7.0
     assert 1000 * joint_error(fit.state.joints, truth[2]) < 6.0
+
+
+def test_limb_moves_swivel_about_the_end_turn_the_limb_or_the_lower_bone():
+    """`rotate_about` is scipy's rotation; of `limb_moves`' ten, the two swivels keep the
+    end joint, the four whole-limb turns keep the bend, the four lower-bone turns keep
+    the upper bone, each by the asked angle."""
+    from scipy.spatial.transform import Rotation
+
+    from perfcap.recovery import limb_moves, rotate_about
+
+    rng = np.random.default_rng(4)
+    v, axes = rng.standard_normal((6, 3)), rng.standard_normal((6, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    expected = Rotation.from_rotvec(0.3 * axes).apply(v)
+    np.testing.assert_allclose(rotate_about(v, axes, 0.3), expected, atol=1e-12)
+
+    upper = np.array([0.0, -0.2, -1.0]) / np.linalg.norm([0.0, -0.2, -1.0])
+    lower = np.array([0.0, -1.0, 0.3]) / np.linalg.norm([0.0, -1.0, 0.3])
+    lengths, angle = (0.28, 0.25), np.deg2rad(8.0)
+    ups, los = limb_moves(upper, lower, lengths, angle)
+    assert ups.shape == los.shape == (10, 3)
+    np.testing.assert_allclose(np.linalg.norm(ups, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(los, axis=1), 1.0, atol=1e-12)
+    end = lengths[0] * upper + lengths[1] * lower
+    ends = lengths[0] * ups + lengths[1] * los
+    np.testing.assert_allclose(ends[:2], [end, end], atol=1e-12)  # swivels
+    axis = end / np.linalg.norm(end)
+    np.testing.assert_allclose(ups[:2] @ axis, upper @ axis, atol=1e-12)
+    assert np.all(ups[:2] @ upper < 1 - 1e-4)  # the elbow did move
+    np.testing.assert_allclose(np.sum(ups[2:6] * los[2:6], axis=1), upper @ lower, atol=1e-12)
+    np.testing.assert_allclose(ups[2:6] @ upper, np.cos(angle), atol=1e-12)
+    np.testing.assert_allclose(ups[6:], np.tile(upper, (4, 1)), atol=0)
+    np.testing.assert_allclose(los[6:] @ lower, np.cos(angle), atol=1e-12)

@@ -177,10 +177,11 @@ def test_baselines_share_the_fit_format(chain: Path, tmp_path: Path, method: str
         assert fit["local_rotations"].shape == (15, 3, 3)
 
 
-def test_first_tracked_frame_keeps_points_far_from_the_reference(chain: Path, tmp_path: Path):
-    """Frame 1 has no fit f-2, so the motion since the reference is unknown: a hull
-    moved 6 cm (3 mean edges) from the model loses no point to the distance criterion,
-    while with a known small motion it would lose them all."""
+def test_first_tracked_frame_allows_no_motion_since_the_reference(chain: Path, tmp_path: Path):
+    """Frame 1 has no fit f-2, and the reference is frame 0's pose: the distance
+    criterion allows no motion, as for a subject seen still over the last frame. A hull
+    moved 6 cm (3 mean edges) from the model loses the same points either way, most of
+    them; without a dataset nothing exempts the points that moved (the support test)."""
     import dataclasses
     import shutil
 
@@ -195,15 +196,14 @@ def test_first_tracked_frame_keeps_points_far_from_the_reference(chain: Path, tm
     previous = chain / "fit" / "000000.npz"
     first = tmp_path / "first.npz"
     run_partition(moved, model, previous, None, 1, {}, first)
-    dropped_first = np.count_nonzero(load_targets(first)["part"] < 0)
-    # The same hull with an f-2 fit equal to f-1 (no motion observed) loses most points.
+    dropped_first = load_targets(first)["part"] < 0
     still = tmp_path / "still.npz"
     shutil.copy(previous, still)
     later = tmp_path / "later.npz"
     run_partition(moved, model, previous, still, 3, {}, later)
-    dropped_later = np.count_nonzero(load_targets(later)["part"] < 0)
-    assert dropped_first == 0
-    assert dropped_later > 0.5 * len(hull.vertices)
+    dropped_later = load_targets(later)["part"] < 0
+    np.testing.assert_array_equal(dropped_first, dropped_later)
+    assert np.count_nonzero(dropped_first) > 0.5 * len(hull.vertices)
 
 
 def carve_frame_2(chain: Path) -> None:
@@ -387,3 +387,41 @@ def test_a_hull_block_writes_each_frames_hull_as_a_frame_alone(chain: Path, tmp_
         assert out.read_bytes() == (chain / "hull" / f"{frame:06d}.ply").read_bytes()
     with pytest.raises(InputError, match=r"^hull: 2 frames but 1 outputs$"):
         run_hulls(block_spec(chain.parents[1] / "ds"), [1, 2], params, outs[:1])
+
+
+def test_the_first_tracked_frame_drops_volume_the_reference_cannot_explain(chain: Path, tmp_path):
+    """At the first tracked frame (no fit f-2) the reference pose is that frame's: the
+    distance criterion runs with no motion allowance, so hull points 10 cm off the
+    reference surface are outliers (phantom volume of a few-view hull), while points on
+    it are kept; from the second frame on, the observed motion widens the allowance."""
+    from dataclasses import replace
+
+    from perfcap.config import section_defaults
+    from perfcap.hull import write_hull
+    from perfcap.partition import GROUP_OUTLIER, load_targets
+    from perfcap.stages import run_partition
+
+    model = load_model(chain / "model.npz")
+    hull = read_hull(chain / "hull" / "000001.ply")
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(0)
+    surface = model.vertices[rng.choice(model.n_vertices, 400, replace=False)]
+    # Points in the body's box 8-15 cm from every reference vertex (5 mean edges and more).
+    low, high = model.vertices.min(axis=0), model.vertices.max(axis=0)
+    box = rng.uniform(low, high, (4000, 3))
+    distance, _ = cKDTree(model.vertices).query(box)
+    phantom = box[(distance > 0.08) & (distance < 0.15)][:50]
+    assert len(phantom) == 50
+    points = np.vstack([surface, phantom])
+    normals = np.tile([0.0, -1.0, 0.0], (len(points), 1))
+    fake = replace(hull, vertices=points, normals=normals, faces=np.zeros((0, 3), np.int64))
+    path = tmp_path / "hull.ply"
+    write_hull(path, fake)
+    params = section_defaults("partition")
+    first = chain / "fit" / "000000.npz"
+    run_partition(path, chain / "model.npz", first, None, 1, params, tmp_path / "t.npz")
+    targets = load_targets(tmp_path / "t.npz")
+    far = np.arange(len(fake.vertices)) >= len(surface)
+    assert np.all(targets["group"][far] == GROUP_OUTLIER) and np.all(targets["part"][far] == -1)
+    assert np.mean(targets["group"][~far] == GROUP_OUTLIER) < 0.05

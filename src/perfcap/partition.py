@@ -17,10 +17,13 @@ a hull point that is farther from the previous fit than the frame's motion can e
 farther than ``distance_factor * e + m`` from the nearest previous vertex, with ``e`` the
 model's mean edge length (the vertices sample the surface only to about ``e / sqrt(3)``)
 and ``m`` the observed per-frame motion of that vertex (``|fit(f-1) - fit(f-2)|``, see
-:func:`observed_motion`). ``distance_factor = 0`` or None switches the criterion off; the
-workflow does so at the first tracked frame, where the motion since the reference is
-unknown. Such points get
-part -1 (they belong to no part); their ``prob`` stays the classifier's posterior.
+:func:`observed_motion`). ``distance_factor = 0`` or None switches the criterion off. At
+the first tracked frame the workflow allows no motion (``m = 0``): the reference is that
+frame's pose, and hull points of a limb that did move are kept by the support test
+(:func:`unexplained_support`). With the criterion off there, the phantom volume of a
+4-view hull around a guarding forearm pulled the wrist 12 cm off at the first frame of a
+still subject. Such points get part -1 (they belong to no part); their ``prob`` stays the
+classifier's posterior.
 
 Classifiers (option ``classifier``)
 -----------------------------------
@@ -407,8 +410,8 @@ def observed_motion(prev_vertices: np.ndarray, prev2_vertices: np.ndarray) -> np
 def frame_options(params: dict, motion: np.ndarray | None) -> dict:
     """:func:`partition_frame` options for a frame whose observed motion is ``motion``.
 
-    Without one (the first tracked frame: no fit f-2, so the motion since the reference
-    is unknown) no distance can be called implausible, and the distance criterion is off.
+    Without one no distance can be called implausible, and the distance criterion is off
+    (the stages pass a zero motion at the first tracked frame instead, module docstring).
     The config's ``support`` switch is the caller's (:func:`support_margin`).
     """
     options = {k: v for k, v in params.items() if k != "support"}
@@ -657,6 +660,13 @@ def partition_frame(
         "group": group,
         "keep": keep,
     }
+
+
+def rejected_share(targets: dict[str, np.ndarray]) -> float:
+    """Share of a frame's hull points rejected by the distance criterion (part -1): the
+    hull the previous fit and the frame's motion do not explain. 0 for no points."""
+    part = np.asarray(targets["part"])
+    return float(np.mean(part == NO_PART)) if len(part) else 0.0
 
 
 def check_targets(targets: dict[str, np.ndarray], where: str) -> dict[str, np.ndarray]:

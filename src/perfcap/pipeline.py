@@ -65,6 +65,7 @@ def track_sequence(
         frame_options,
         observed_motion,
         partition_frame,
+        rejected_share,
         support_margin,
         unexplained_support,
     )
@@ -87,7 +88,10 @@ def track_sequence(
         hull = carve_hull(dataset.cameras, masks, frame=frame, **(hull_options or {}))
         t1 = time.perf_counter()
         if opts.method == "huang2013":
-            motion = observed_motion(previous[-1], previous[-2]) if len(previous) > 1 else None
+            # At the first tracked frame no motion is known: none is allowed (stages).
+            motion = np.zeros(len(previous[-1]))
+            if len(previous) > 1:
+                motion = observed_motion(previous[-1], previous[-2])
             margin = support_margin(partition_options or {}, model.mean_edge)
             supported = None
             if margin is not None and motion is not None:
@@ -112,9 +116,11 @@ def track_sequence(
                 **frame_options(partition_options or {}, motion),
             )
             tg = tr.partitioned_targets(targets)
+            rejected = rejected_share(targets)
         else:
             targets = {"points": hull.vertices, "normals": hull.normals}
             tg = tr.unrestricted_targets(hull.vertices, hull.normals)
+            rejected = 0.0
         t2 = time.perf_counter()
         if opts.method == "articulated_icp":
             fit = track_articulated(model, articulated, tg, opts)
@@ -134,6 +140,7 @@ def track_sequence(
                     fields,
                     frame,
                     state.joints,
+                    rejected=rejected,
                 )
             if opts.recover_limbs:
                 fit = recover_limbs(

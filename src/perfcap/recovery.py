@@ -26,6 +26,13 @@ logger = logging.getLogger("perfcap")
 #: than :data:`LOST_EDGES` model edges) has lost the subject.
 LOST_FRACTION = 0.2
 
+#: A frame whose partition rejected more than this share of the hull (farther from the
+#: last fit than the frame's motion allows) has lost the subject, whatever its fit does:
+#: with soft joints a fit can stretch its limbs toward a jumped subject and stay mostly
+#: inside the silhouettes. Measured: 0.89 at a 40 cm jump; 0.49 at most on the first
+#: frames of 4 noisy views (phantom volume) and 0.13-0.41 on the others.
+LOST_REJECTED = 0.75
+
 #: Tolerance of :func:`outside_fraction`, in mean model edges (silhouette noise and holes
 #: stay well within it).
 LOST_EDGES = 2.0
@@ -66,17 +73,28 @@ def outside_fraction(fields: Sequence, vertices: np.ndarray, tolerance: float) -
     return float(outside.mean())
 
 
-def is_lost(status: str, hull_empty: bool, fields: Sequence, vertices, mean_edge: float) -> bool:
+def is_lost(
+    status: str,
+    hull_empty: bool,
+    fields: Sequence,
+    vertices,
+    mean_edge: float,
+    rejected: float = 0.0,
+) -> bool:
     """Whether a tracked frame has lost the subject.
 
     Lost: a fit that ``diverged``; ``no-targets`` while the hull is not empty (the
-    subject is there, the partition found nothing of it near the last fit); or more
-    than :data:`LOST_FRACTION` of the fit outside the silhouettes.
+    subject is there, the partition found nothing of it near the last fit); more than
+    :data:`LOST_REJECTED` of the hull ``rejected`` by the partition's distance criterion
+    (:func:`perfcap.partition.rejected_share`); or more than :data:`LOST_FRACTION` of the
+    fit outside the silhouettes.
     """
     if status == "diverged":
         return True
     if status == "no-targets":
         return not hull_empty
+    if rejected > LOST_REJECTED:
+        return True
     return outside_fraction(fields, vertices, LOST_EDGES * mean_edge) > LOST_FRACTION
 
 
@@ -207,6 +225,7 @@ def recover_if_lost(
     frame: int,
     last_joints: np.ndarray,
     options=None,
+    rejected: float = 0.0,
 ):
     """The tracker's result for a frame, or its recovery when the frame lost the subject.
 
@@ -224,6 +243,8 @@ def recover_if_lost(
     last_joints : (15, 3) float
         Joints of the previous fit.
     options : perfcap.register.RegisterOptions, optional
+    rejected : float
+        Share of the hull the partition rejected (:func:`is_lost`).
 
     Returns
     -------
@@ -232,7 +253,8 @@ def recover_if_lost(
     from perfcap.errors import InputError
     from perfcap.track import TrackState
 
-    if not is_lost(result.status, hull.empty, fields, result.vertices, model.mean_edge):
+    lost = is_lost(result.status, hull.empty, fields, result.vertices, model.mean_edge, rejected)
+    if not lost:
         return result
     logger.info("track frame %d: lost (%s); registering it again", frame, result.status)
     try:
@@ -440,6 +462,120 @@ def reach_trial(subject, state, views: list, chain: tuple[str, str, str], points
     return set_direction(trial, rest, b, c, lower[k])
 
 
+#: Step sizes (degrees) of :func:`polish_limb`'s pattern search, coarse to fine.
+POLISH_STEPS = (16.0, 8.0, 4.0, 2.0)
+
+#: Most moves :func:`polish_limb` takes at one step size.
+POLISH_MOVES = 6
+
+
+def rotate_about(v: np.ndarray, axes: np.ndarray, angle: float) -> np.ndarray:
+    """Rotate each of the vectors ``v`` (n, 3) about the unit ``axes`` (n, 3) by ``angle``
+    radians (Rodrigues)."""
+    c, s = np.cos(angle), np.sin(angle)
+    dot = np.sum(axes * v, axis=1, keepdims=True)
+    return v * c + np.cross(axes, v) * s + axes * dot * (1.0 - c)
+
+
+def perpendiculars(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors perpendicular to the unit ``d`` (3,) and to each other."""
+    helper = np.eye(3)[int(np.argmin(np.abs(d)))]
+    e1 = np.cross(d, helper)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(d, e1)
+
+
+def limb_moves(
+    upper: np.ndarray, lower: np.ndarray, lengths: tuple[float, float], angle: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ten small moves of a two-bone limb tried by :func:`polish_limb`.
+
+    A swivel of both bones about the root -> end axis (the end joint stays), a turn of
+    the whole limb about the two axes across the upper bone, and a turn of the lower bone
+    about the two axes across it; each by +-``angle`` radians.
+
+    Returns
+    -------
+    upper, lower : (10, 3) float
+        Unit directions of the two bones.
+    """
+    end = lengths[0] * upper + lengths[1] * lower
+    swivel = end / max(float(np.linalg.norm(end)), 1e-12)
+    u1, u2 = perpendiculars(upper)
+    l1, l2 = perpendiculars(lower)
+    axes_both = np.array([swivel, swivel, u1, u1, u2, u2])
+    signs = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+    ups, los = [], []
+    for axis, sign in zip(axes_both, signs, strict=True):
+        ups.append(rotate_about(upper[None], axis[None], sign * angle)[0])
+        los.append(rotate_about(lower[None], axis[None], sign * angle)[0])
+    for axis, sign in zip((l1, l1, l2, l2), (1.0, -1.0, 1.0, -1.0), strict=True):
+        ups.append(upper)
+        los.append(rotate_about(lower[None], axis[None], sign * angle)[0])
+    return np.array(ups), np.array(los)
+
+
+def polish_limb(subject, state, views: list, chain: tuple[str, str, str], trial):
+    """``trial``'s limb moved to the nearest local minimum of the search score.
+
+    The limb search samples directions some 20 degrees apart; on few views a sampled
+    configuration can sit a swivel away from the true one (the elbow out where the arm
+    punches straight). A pattern search over :func:`limb_moves`, at each of
+    :data:`POLISH_STEPS`, takes the best move while it lowers the score and keeps to the
+    search's plausible directions (:func:`perfcap.register.search.plausible_upper` and
+    ``plausible_lower``).
+
+    Parameters
+    ----------
+    subject : perfcap.register.subject.Subject
+    state : perfcap.articulated.ArticulatedState
+        The pose the limb search started from (the rest of the body).
+    views : list of perfcap.register.search.SearchView
+    chain : (joint, middle, end) names
+    trial : perfcap.articulated.ArticulatedState
+        ``state`` with the limb set by the search.
+
+    Returns
+    -------
+    perfcap.articulated.ArticulatedState
+    """
+    from perfcap.body import forward_kinematics
+    from perfcap.register.search import LimbSearch, limb_poses, plausible_lower, plausible_upper
+    from perfcap.register.subject import set_direction
+    from perfcap.skeleton import JOINT_NAMES
+
+    a, b, c = (JOINT_NAMES.index(n) for n in chain)
+    rest = subject.joints
+    leg = chain[0].startswith("hip")
+    side = 1.0 if chain[0].endswith("_l") else -1.0
+    torso = state.local_rotations[0]
+    lengths = (float(np.linalg.norm(rest[b] - rest[a])), float(np.linalg.norm(rest[c] - rest[b])))
+    joints, _ = forward_kinematics(rest, trial.local_rotations, trial.root_translation)
+    upper = (joints[b] - joints[a]) / lengths[0]
+    lower = (joints[c] - joints[b]) / lengths[1]
+    search = LimbSearch(subject, state, views, chain)
+    start = limb_poses(subject, state, chain, upper[None], lower[None], None)
+    best = float(search.scores(*start)[0])
+    for step in POLISH_STEPS:
+        for _ in range(POLISH_MOVES):
+            ups, los = limb_moves(upper, lower, lengths, np.deg2rad(step))
+            body_up, body_lo = ups @ torso, los @ torso
+            # Ten candidates, each with its own upper bone: one test per candidate.
+            pairs = zip(body_up, body_lo, strict=True)
+            lower_ok = np.array([plausible_lower(u, d[None], leg)[0] for u, d in pairs])
+            ok = plausible_upper(body_up, leg, side) & lower_ok
+            if not ok.any():
+                break
+            scores = search.scores(*limb_poses(subject, state, chain, ups[ok], los[ok], None))
+            k = int(np.argmin(scores))
+            if not scores[k] < best - 1e-6:
+                break
+            best = float(scores[k])
+            upper, lower = ups[ok][k], los[ok][k]
+    moved = set_direction(state, rest, a, b, upper)
+    return set_direction(moved, rest, b, c, lower)
+
+
 def moved_limb(
     weights: np.ndarray,
     vertices: np.ndarray,
@@ -559,7 +695,7 @@ def recover_limbs(
     from perfcap.fit import patch_transforms
     from perfcap.register import RegisterOptions, canonical_subject
     from perfcap.register.search import best_limb, bone_radii, search_score, search_views
-    from perfcap.register.subject import pose, state_from_joints
+    from perfcap.register.subject import J, pose, state_from_joints
     from perfcap.track import Targets, TrackState, fit_frame
 
     if result.status not in ("ok", "retried"):
@@ -602,6 +738,7 @@ def recover_limbs(
             ("search", best_limb(subject, state, views, chain, obs, 0.0, None)),
             ("reach", reach_trial(subject, state, views, chain, points)),
         ):
+            trial = polish_limb(subject, state, views, chain, trial)
             score = search_score(views, *pose(subject, trial), radii)
             logger.debug(
                 "track frame %d: %s by %s, score %.4f (best %.4f)",
@@ -612,22 +749,29 @@ def recover_limbs(
                 best_score,
             )
             if score < best_score - 1e-6:
-                best, best_score = trial, score
+                best, best_score, moved_chain = trial, score, chain
     if best is None:
         return result
     before = forward_kinematics(subject.joints, state.local_rotations, state.root_translation)
     after = forward_kinematics(subject.joints, best.local_rotations, best.root_translation)
     vertices, new_joints = moved_limb(weights, result.vertices, joints, before, after)
+    # The lost limb's own surface is the reference model's, posed: the tracker had bent
+    # and twisted it away from its bones, and moving that surface with the bones carries
+    # the damage along (boxing, 4 views: the arm 36 mm off the truth against 7 mm).
+    share = weights[:, [J[n] for n in moved_chain]].sum(axis=1)[:, None]
+    vertices = vertices + share * (pose(subject, best)[0] - vertices)
     R, t = patch_transforms(model.vertices, vertices, model.vertex_patch, model.patch_centres)
     # The unexplained points may belong to any part: the partition labelled them from a
     # fit that had lost the limb.
     cluster = np.concatenate(big)
     d, _ = cKDTree(hull.vertices[cluster]).query(targets.points, distance_upper_bound=1e-9)
     keep = ~np.isfinite(d)
+    part = targets.part.copy()
+    part[np.isin(part, [J[moved_chain[0]], J[moved_chain[1]]])] = -1
     refit_targets = Targets(
         np.concatenate([targets.points[keep], hull.vertices[cluster]]),
         np.concatenate([targets.normals[keep], hull.normals[cluster]]),
-        np.concatenate([targets.part[keep], np.full(len(cluster), -1)]),
+        np.concatenate([part[keep], np.full(len(cluster), -1)]),
         np.concatenate([targets.near_joint[keep], np.zeros(len(cluster), bool)]),
     )
     init = TrackState(R, t, new_joints)

@@ -418,7 +418,8 @@ def run_partition(
         ``fit/<frame-1>.npz``, whose vertices train the classifier.
     before_previous : path-like or None
         ``fit/<frame-2>.npz``, for the per-vertex motion allowance of the distance
-        criterion; None (the first tracked frame, motion unknown) switches it off.
+        criterion; None at the first tracked frame, whose allowance is 0 (the reference
+        pose is that frame's; a limb that moved is kept by the support test).
     frame : int
     params : dict
         The ``partition`` section.
@@ -451,7 +452,10 @@ def run_partition(
     # The tracker's own surfaces (not their refinement toward the silhouettes): the
     # partition follows what the patches can reach.
     prev = load_fit(previous, tm.n_vertices)["tracked_vertices"]
-    motion = None
+    # The first tracked frame starts from the reference pose itself: no motion is known,
+    # so none is allowed beyond the criterion's own margin, and a limb that did move is
+    # kept by the support test below.
+    motion = np.zeros(len(prev))
     if before_previous is not None:
         older = load_fit(before_previous, tm.n_vertices)["tracked_vertices"]
         motion = observed_motion(prev, older)
@@ -814,17 +818,20 @@ def _restore(journal: PathLike, frame: int, key: str, outputs: Sequence[PathLike
 
 def _fit_targets(method: str, targets: PathLike | None, hull):
     """The fit's targets: the partition's (``huang2013``), else every hull point
-    (``hull``: a path, or the :class:`perfcap.hull.HullResult` already read)."""
+    (``hull``: a path, or the :class:`perfcap.hull.HullResult` already read); and the
+    share of hull points the partition rejected as beyond the frame's motion
+    (:func:`perfcap.partition.rejected_share`, 0 without a partition)."""
     from perfcap.track import partitioned_targets, unrestricted_targets
 
     if method == "huang2013":
-        from perfcap.partition import load_targets
+        from perfcap.partition import load_targets, rejected_share
 
-        return partitioned_targets(load_targets(targets))
+        partition = load_targets(targets)
+        return partitioned_targets(partition), rejected_share(partition)
     from perfcap.hull import HullResult, read_hull
 
     h = hull if isinstance(hull, HullResult) else read_hull(hull)
-    return unrestricted_targets(h.vertices, h.normals)
+    return unrestricted_targets(h.vertices, h.normals), 0.0
 
 
 def track_articulated(tm, prev: dict, targets, opts):
@@ -964,7 +971,9 @@ def run_track(
         raise InputError(f"{previous}: has {len(prev['patch_t'])} patches, the model {Np}")
     if inputs is None:
         inputs = read_frame_inputs(dataset, frame, None, params)
-    tg = _fit_targets(opts.method, targets, inputs.hull if inputs.hull is not None else hull)
+    tg, rejected = _fit_targets(
+        opts.method, targets, inputs.hull if inputs.hull is not None else hull
+    )
     ds, masks = inputs.views if inputs.views is not None else (None, None)
     fields = inputs.fields
     if opts.method == "articulated_icp":
@@ -996,6 +1005,7 @@ def run_track(
                     frame,
                     prev["joints"],
                     options,
+                    rejected,
                 )
             if opts.recover_limbs:
                 result = recover_limbs(

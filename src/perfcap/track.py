@@ -164,6 +164,7 @@ class TrackOptions:
     joint_rigidity : float
         Weight of the rigidity residuals of neighbouring patches on different parts
         (across a joint), relative to the others; 1 is the paper's, default 0.1.
+        ``huang2013`` only: ``cagniart2010`` has no skeleton to hold a joint together.
     lambda_l : float
         Weight of the skeleton term: the squared changes, in square metres, of the
         distances between the joints of each rigid part (the bones, and for pelvis and
@@ -1255,7 +1256,9 @@ def normal_equations(
 
     if len(pm.pairs) and opts.lambda_r > 0:
         Hkk, Hll, Hkl, gk, gl, e = rigidity_blocks(pm, state)
-        w = np.where(pm.pair_across, opts.joint_rigidity, 1.0)
+        # Soft across joints only where the bone and skeleton terms hold them together.
+        across = opts.joint_rigidity if bone_term else 1.0
+        w = np.where(pm.pair_across, across, 1.0)
         W = max(float(np.sum(w * pm.pair_moments["W"])), 1e-300)
         scale = opts.lambda_r / W
         energy["rigidity"] = float(np.sum(w * e) / W)

@@ -52,9 +52,9 @@ noisy views; numbers are mean joint errors over 14 joints, 20-30 frames):
   are thin (a 4-view hull around a punching arm), the fit bends the limb back toward
   the reference. From the true pose of such a frame, with only true-surface targets,
   the elbow drifted 73 mm off at full weight and stayed within 10 mm at 0.1. The
-  skeleton terms hold the joint together. Fast boxing at 1.5x on 4 noisy views:
-  wrists and ankles 13.3 -> 12.3 mm, longest run over 10 cm 4 -> 1 frames; noisy
-  kicks 4.2 -> 2.8 mm.
+  skeleton terms hold the joint together. With the limb re-fit's fixes of the same
+  change, fast boxing at 1.5x on 4 noisy views: wrists and ankles 13.3 -> 12.3 mm,
+  longest run over 10 cm 4 -> 1 frames; noisy 4-view kicks 4.2 -> 2.8 mm.
 - **Stronger bone binding** (``lambda_b`` 10): the surface follows the rigid skeleton
   instead of dragging it (CMU clip 9.4 -> 8.1 mm, noisy kick 6.0 -> 5.1 mm).
 - **Stiff start** (``stiffness_start`` 16, halved per iteration): the first

@@ -279,18 +279,10 @@ def test_a_lost_forearm_is_found_again(jump, monkeypatch):
 
 
 def test_limb_moves_swivel_about_the_end_turn_the_limb_or_the_lower_bone():
-    """`rotate_about` is scipy's rotation; of `limb_moves`' ten, the two swivels keep the
-    end joint, the four whole-limb turns keep the bend, the four lower-bone turns keep
-    the upper bone, each by the asked angle."""
-    from scipy.spatial.transform import Rotation
-
-    from perfcap.recovery import limb_moves, rotate_about
-
-    rng = np.random.default_rng(4)
-    v, axes = rng.standard_normal((6, 3)), rng.standard_normal((6, 3))
-    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-    expected = Rotation.from_rotvec(0.3 * axes).apply(v)
-    np.testing.assert_allclose(rotate_about(v, axes, 0.3), expected, atol=1e-12)
+    """Of `limb_moves`' ten, the two swivels keep the end joint, the four whole-limb turns
+    keep the bend, the four lower-bone turns keep the upper bone, each by the asked
+    angle."""
+    from perfcap.recovery import limb_moves
 
     upper = np.array([0.0, -0.2, -1.0]) / np.linalg.norm([0.0, -0.2, -1.0])
     lower = np.array([0.0, -1.0, 0.3]) / np.linalg.norm([0.0, -1.0, 0.3])

@@ -386,21 +386,26 @@ def estimate_mean_edge(vertices: np.ndarray) -> float:
     return float(dist[:, 1:].mean())
 
 
-def observed_motion(prev_vertices: np.ndarray, prev2_vertices: np.ndarray) -> np.ndarray:
+def observed_motion(
+    prev_vertices: np.ndarray, prev2_vertices: np.ndarray | None = None
+) -> np.ndarray:
     """Per-vertex motion of the fit over the last frame, the allowance for this frame's.
 
     Parameters
     ----------
     prev_vertices : (V, 3) float, metres
         Fit of frame f-1.
-    prev2_vertices : (V, 3) float, metres
-        Fit of frame f-2 (same topology).
+    prev2_vertices : (V, 3) float, metres, optional
+        Fit of frame f-2 (same topology). None at the first tracked frame, whose
+        previous fit is the reference pose of that frame: no motion (module docstring).
 
     Returns
     -------
     (V,) float, metres
     """
     a = np.asarray(prev_vertices, dtype=np.float64)
+    if prev2_vertices is None:
+        return np.zeros(len(a))
     b = np.asarray(prev2_vertices, dtype=np.float64)
     if a.shape != b.shape or a.ndim != 2 or a.shape[1] != 3:
         raise ValueError(f"fits must have equal shapes (V, 3), got {a.shape} and {b.shape}")

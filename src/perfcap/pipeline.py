@@ -88,13 +88,10 @@ def track_sequence(
         hull = carve_hull(dataset.cameras, masks, frame=frame, **(hull_options or {}))
         t1 = time.perf_counter()
         if opts.method == "huang2013":
-            # At the first tracked frame no motion is known: none is allowed (stages).
-            motion = np.zeros(len(previous[-1]))
-            if len(previous) > 1:
-                motion = observed_motion(previous[-1], previous[-2])
+            motion = observed_motion(previous[-1], previous[-2] if len(previous) > 1 else None)
             margin = support_margin(partition_options or {}, model.mean_edge)
             supported = None
-            if margin is not None and motion is not None:
+            if margin is not None:
                 supported = unexplained_support(
                     hull.vertices,
                     dataset.cameras,

@@ -402,10 +402,7 @@ def reach_directions(
     l1, l2 = lengths
     axis = target - root
     axis = axis / max(float(np.linalg.norm(axis)), 1e-12)
-    helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
-    e1 = np.cross(axis, helper)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(axis, e1)
+    e1, e2 = perpendiculars(axis)
     angles = 2 * np.pi * np.arange(SWIVELS) / SWIVELS
     ring = np.cos(angles)[:, None] * e1 + np.sin(angles)[:, None] * e2  # (S, 3)
     d = np.clip(np.asarray(ends, dtype=np.float64), abs(l1 - l2) + 1e-3, 0.999 * (l1 + l2))
@@ -469,14 +466,6 @@ POLISH_STEPS = (16.0, 8.0, 4.0, 2.0)
 POLISH_MOVES = 6
 
 
-def rotate_about(v: np.ndarray, axes: np.ndarray, angle: float) -> np.ndarray:
-    """Rotate each of the vectors ``v`` (n, 3) about the unit ``axes`` (n, 3) by ``angle``
-    radians (Rodrigues)."""
-    c, s = np.cos(angle), np.sin(angle)
-    dot = np.sum(axes * v, axis=1, keepdims=True)
-    return v * c + np.cross(axes, v) * s + axes * dot * (1.0 - c)
-
-
 def perpendiculars(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors perpendicular to the unit ``d`` (3,) and to each other."""
     helper = np.eye(3)[int(np.argmin(np.abs(d)))]
@@ -499,23 +488,21 @@ def limb_moves(
     upper, lower : (10, 3) float
         Unit directions of the two bones.
     """
+    from perfcap.motion import axis_angle_matrix
+
     end = lengths[0] * upper + lengths[1] * lower
     swivel = end / max(float(np.linalg.norm(end)), 1e-12)
     u1, u2 = perpendiculars(upper)
     l1, l2 = perpendiculars(lower)
-    axes_both = np.array([swivel, swivel, u1, u1, u2, u2])
-    signs = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
-    ups, los = [], []
-    for axis, sign in zip(axes_both, signs, strict=True):
-        ups.append(rotate_about(upper[None], axis[None], sign * angle)[0])
-        los.append(rotate_about(lower[None], axis[None], sign * angle)[0])
-    for axis, sign in zip((l1, l1, l2, l2), (1.0, -1.0, 1.0, -1.0), strict=True):
-        ups.append(upper)
-        los.append(rotate_about(lower[None], axis[None], sign * angle)[0])
-    return np.array(ups), np.array(los)
+    # A turn by -angle is the turn by +angle about the opposite axis.
+    both = axis_angle_matrix(np.array([swivel, -swivel, u1, -u1, u2, -u2]), angle)
+    lone = axis_angle_matrix(np.array([l1, -l1, l2, -l2]), angle)
+    ups = np.vstack([both @ upper, np.tile(upper, (4, 1))])
+    los = np.vstack([both @ lower, lone @ lower])
+    return ups, los
 
 
-def polish_limb(subject, state, views: list, chain: tuple[str, str, str], trial):
+def polish_limb(subject, state, chain: tuple[str, str, str], trial, search):
     """``trial``'s limb moved to the nearest local minimum of the search score.
 
     The limb search samples directions some 20 degrees apart; on few views a sampled
@@ -530,17 +517,18 @@ def polish_limb(subject, state, views: list, chain: tuple[str, str, str], trial)
     subject : perfcap.register.subject.Subject
     state : perfcap.articulated.ArticulatedState
         The pose the limb search started from (the rest of the body).
-    views : list of perfcap.register.search.SearchView
     chain : (joint, middle, end) names
     trial : perfcap.articulated.ArticulatedState
         ``state`` with the limb set by the search.
+    search : perfcap.register.search.LimbSearch
+        The chain's scores from ``state`` (made once per chain).
 
     Returns
     -------
     perfcap.articulated.ArticulatedState
     """
     from perfcap.body import forward_kinematics
-    from perfcap.register.search import LimbSearch, limb_poses, plausible_lower, plausible_upper
+    from perfcap.register.search import limb_poses, plausible_lower, plausible_upper
     from perfcap.register.subject import set_direction
     from perfcap.skeleton import JOINT_NAMES
 
@@ -553,7 +541,6 @@ def polish_limb(subject, state, views: list, chain: tuple[str, str, str], trial)
     joints, _ = forward_kinematics(rest, trial.local_rotations, trial.root_translation)
     upper = (joints[b] - joints[a]) / lengths[0]
     lower = (joints[c] - joints[b]) / lengths[1]
-    search = LimbSearch(subject, state, views, chain)
     start = limb_poses(subject, state, chain, upper[None], lower[None], None)
     best = float(search.scores(*start)[0])
     for step in POLISH_STEPS:
@@ -694,7 +681,13 @@ def recover_limbs(
     from perfcap.errors import InputError
     from perfcap.fit import patch_transforms
     from perfcap.register import RegisterOptions, canonical_subject
-    from perfcap.register.search import best_limb, bone_radii, search_score, search_views
+    from perfcap.register.search import (
+        LimbSearch,
+        best_limb,
+        bone_radii,
+        search_score,
+        search_views,
+    )
     from perfcap.register.subject import J, pose, state_from_joints
     from perfcap.track import Targets, TrackState, fit_frame
 
@@ -734,11 +727,12 @@ def recover_limbs(
         for chain in limbs_in_reach(joints, model.joints, hull.vertices[p]):
             reach[chain] = np.concatenate([reach.get(chain, np.zeros((0, 3))), hull.vertices[p]])
     for chain, points in reach.items():
+        search = LimbSearch(subject, state, views, chain)
         for how, trial in (
             ("search", best_limb(subject, state, views, chain, obs, 0.0, None)),
             ("reach", reach_trial(subject, state, views, chain, points)),
         ):
-            trial = polish_limb(subject, state, views, chain, trial)
+            trial = polish_limb(subject, state, chain, trial, search)
             score = search_score(views, *pose(subject, trial), radii)
             logger.debug(
                 "track frame %d: %s by %s, score %.4f (best %.4f)",

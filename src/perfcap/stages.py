@@ -452,17 +452,14 @@ def run_partition(
     # The tracker's own surfaces (not their refinement toward the silhouettes): the
     # partition follows what the patches can reach.
     prev = load_fit(previous, tm.n_vertices)["tracked_vertices"]
-    # The first tracked frame starts from the reference pose itself: no motion is known,
-    # so none is allowed beyond the criterion's own margin, and a limb that did move is
-    # kept by the support test below.
-    motion = np.zeros(len(prev))
+    older = None
     if before_previous is not None:
         older = load_fit(before_previous, tm.n_vertices)["tracked_vertices"]
-        motion = observed_motion(prev, older)
+    motion = observed_motion(prev, older)
     h = inputs.hull if inputs is not None and inputs.hull is not None else read_hull(hull)
     supported = None
     margin = support_margin(params, tm.mean_edge)
-    if dataset is not None and margin is not None and motion is not None:
+    if dataset is not None and margin is not None:
         have = inputs is not None and inputs.views is not None
         ds, masks = inputs.views if have else frame_views(dataset, frame)
         sign = patches.winding if patches is not None else None

@@ -425,3 +425,20 @@ def test_a_bend_seen_only_at_the_hand_is_kept_by_the_soft_rigidity_across_joints
     # Measured: wrist 4.1 mm (every joint within 4.1) at 0.1; 32 mm at 1.
     assert errors[0.1].max() < 10.0
     assert errors[1.0][wrist] > 3 * errors[0.1][wrist]
+
+
+def test_a_negative_joint_rigidity_is_named_in_one_line():
+    """By the config schema (what `snakemake` and `perfcap --set` read) and by
+    TrackOptions (the library)."""
+    from perfcap.config import validate_section
+    from perfcap.errors import InputError
+
+    params = {**section_defaults("track"), "joint_rigidity": -0.5}
+    with pytest.raises(
+        InputError, match=r"^track.joint_rigidity: -0.5 is less than the minimum of 0$"
+    ):
+        validate_section(params, "track")
+    with pytest.raises(InputError, match=r"^track.joint_rigidity: must be finite and >= 0$"):
+        tr.TrackOptions(joint_rigidity=-0.5)
+    with pytest.raises(InputError, match=r"^track.joint_rigidity: must be finite and >= 0$"):
+        tr.TrackOptions(joint_rigidity=float("nan"))

@@ -167,6 +167,31 @@ def test_cmu_clip_through_synth(tmp_path: Path):
         write_synthetic_dataset(tmp_path / "x", params(motion="bvh", bvh=str(bvh), bvh_start=99999))
 
 
+def test_a_bvh_clip_plays_at_synth_speed():
+    from conftest import shared_path
+
+    from perfcap.body import forward_kinematics, load_body
+    from perfcap.synth import make_motion_for
+
+    bvh = str(shared_path("cmu", "01_01.bvh"))
+    rest = load_body("average").joints
+    base = params(motion="bvh", bvh=bvh, bvh_start=600, fps=30.0)
+
+    def pelvis_relative(speed: float, frames: int) -> np.ndarray:
+        motion = make_motion_for({**base, "speed": speed, "frames": frames}, rest)
+        assert motion.fps == 30.0 and motion.n_frames == frames
+        joints = forward_kinematics(rest, motion.local_rotations, motion.root_translation)[0]
+        return joints - joints[:, :1]
+
+    # At 3x, frame i is the recording's time 3 i / 30 s: frame 3 i of the 1x clip (the
+    # root is re-centred over each window, so the pose is compared about the pelvis).
+    fast, slow = pelvis_relative(3.0, 6), pelvis_relative(1.0, 16)
+    np.testing.assert_allclose(fast, slow[::3], atol=1e-6)
+    assert np.abs(fast[1:] - fast[:-1]).max() > 2 * np.abs(slow[1:6] - slow[:5]).max()
+    with pytest.raises(InputError, match=r"^config: synth\.speed: must be positive, got -1$"):
+        make_motion_for({**base, "speed": -1.0, "frames": 4}, rest)
+
+
 def test_a_dressed_shaped_subject_in_a_y_up_world_without_model(tmp_path: Path):
     from perfcap.io import read_mesh
     from perfcap.render import overlap_error, render_silhouette

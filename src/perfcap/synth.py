@@ -268,22 +268,27 @@ def make_motion_for(params: dict, rest_joints: np.ndarray):
             raise InputError("config: synth.bvh: motion 'bvh' needs the path of a BVH file")
         clip = motion_lib.read_bvh(params["bvh"])
         start = int(params.get("bvh_start", 0))
-        # Enough source frames for n output frames at the requested rate.
-        stop = start + int(np.ceil((n + 1) * clip.fps / fps))
+        speed = float(params.get("speed", 1.0))
+        if not speed > 0:
+            raise InputError(f"config: synth.speed: must be positive, got {speed:g}")
+        # The clip is sampled every speed / fps seconds of its own time: enough source
+        # frames for n output frames at that pace.
+        stop = start + int(np.ceil((n + 1) * clip.fps * speed / fps))
         if start >= clip.n_frames:
             raise InputError(
                 f"{params['bvh']}: synth.bvh_start {start} is past the clip's "
                 f"{clip.n_frames} frames"
             )
         motion = motion_lib.retarget_bvh(
-            clip, rest_joints, frames=(start, min(stop, clip.n_frames)), fps=fps
+            clip, rest_joints, frames=(start, min(stop, clip.n_frames)), fps=fps / speed
         )
         if motion.n_frames < n:
             raise InputError(
-                f"{params['bvh']}: only {motion.n_frames} frames at {fps:g} fps from frame "
-                f"{start}, {n} requested"
+                f"{params['bvh']}: only {motion.n_frames} frames at {fps:g} fps and "
+                f"{speed:g}x pace from frame {start}, {n} requested"
             )
-        return motion.slice(0, n)
+        # Played back at the dataset's rate: speed times as fast as recorded.
+        return replace(motion.slice(0, n), fps=fps)
     return motion_lib.make_motion(params["motion"], rest_joints, n, fps=fps, speed=params["speed"])
 
 

@@ -1066,7 +1066,7 @@ def figure_outliers(ctx: Context, report: Report) -> None:
     """Figure 7: outlier rejection of the partition on a 4-view sequence with phantoms."""
     plan = ctx.plan
     variants = [
-        ("huang2013, distance_factor 1.5 (default)", "huang2013", {}),
+        ("huang2013, distance_factor 1 (default)", "huang2013", {}),
         ("huang2013, distance_factor 0", "huang2013", {"distance_factor": 0.0}),
         ("cagniart2010 (no partition)", "cagniart2010", {}),
     ]

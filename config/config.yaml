@@ -102,7 +102,7 @@ partition:
   bone: 0.9
   joint: 0.5
   keep_fraction: 0.3
-  distance_factor: 1.5
+  distance_factor: 1.0
   support: true
   neighbours: 10
   forest_trees: 50
@@ -113,7 +113,7 @@ track:
   method: huang2013
   lambda_d: 3.0
   lambda_r: 1.0
-  joint_rigidity: 0.1
+  joint_rigidity: 0.3
   lambda_b: 10.0
   lambda_l: 100.0
   tangential_weight: 0.1

@@ -148,10 +148,13 @@ def test_outliers_catch_phantom_points_of_crossed_arms(crossed_frame):
     near = frame.surface_distance < NEAR
     assert phantom.sum() > 1000, "the 4-view hull should have phantom volume"
     out = partition(frame)["group"] == pt.GROUP_OUTLIER
-    # Measured: 99.7 % of the phantom points dropped, none of the true surface; the
-    # posterior alone drops 0.1 % of the phantoms.
+    # Measured at the default distance_factor 1: every phantom point dropped and 2.5 %
+    # of the true surface (points between vertices of a still pose; 0 % at 1.5, which
+    # drops 99.7 % of the phantoms); the posterior alone drops 0.1 % of the phantoms.
     assert out[phantom].mean() >= 0.99
-    assert out[near].mean() < 0.005
+    assert out[near].mean() < 0.06
+    wide = partition(frame, distance_factor=1.5)["group"] == pt.GROUP_OUTLIER
+    assert wide[phantom].mean() >= 0.99 and wide[near].mean() < 0.005
     # The posterior alone does not see the phantoms: the distance criterion does the work.
     out_posterior = partition(frame, distance_factor=0)["group"] == pt.GROUP_OUTLIER
     assert out_posterior[phantom].mean() < 0.005

@@ -274,6 +274,7 @@ def test_a_lost_forearm_is_found_again(jump, monkeypatch):
     wrist_err = 1000 * np.linalg.norm(fit.state.joints[wrist] - truth[2][wrist])
     # Measured: folded 363 mm off; found again, the wrist 2.4 mm and the joints 2.5 mm.
     assert fit.status == "limb-recovered"
+    assert fit.state.prior is None  # the next frame carries no velocity out of the correction
     assert wrist_err < 7.0
     assert 1000 * joint_error(fit.state.joints, truth[2]) < 6.0
 

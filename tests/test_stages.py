@@ -372,6 +372,42 @@ def test_a_block_reads_ahead_the_frame_it_fits_next(chain: Path, tmp_path):
     assert (out / "f1.npz").exists() and not (out / "t2.npz").exists()
 
 
+def test_no_velocity_is_carried_out_of_a_frame_a_recovery_corrected(chain: Path, tmp_path):
+    """The motion into a frame that a recovery corrected (re-registered, a limb found
+    again) is the correction of the frame before, not a velocity: the next fit starts from
+    that frame's fit as if nothing came before it. After an ordinary frame the
+    constant-velocity start applies, and the fit differs."""
+    from perfcap.config import section_defaults
+    from perfcap.io import load_npz, save_npz
+    from perfcap.recovery import CORRECTED
+    from perfcap.stages import run_track
+
+    track = section_defaults("track")
+    first, data = chain / "fit" / "000000.npz", load_npz(chain / "fit" / "000001.npz")
+
+    def fitted(status: str, before: Path | None) -> np.ndarray:
+        previous = tmp_path / f"previous_{status}.npz"
+        save_npz(previous, {**data, "status": np.str_(status)})
+        out = tmp_path / f"{status}_{before is not None}.npz"
+        run_track(
+            chain / "model.npz",
+            1,
+            track,
+            out,
+            out.with_suffix(".ply"),
+            previous=previous,
+            targets=chain / "targets" / "000001.npz",
+            before_previous=before,
+        )
+        return load_fit(out)["vertices"]
+
+    assert set(CORRECTED) == {"reregistered", "limb-recovered"}
+    for status in CORRECTED:
+        np.testing.assert_array_equal(fitted(status, first), fitted(status, None))
+    moved = np.abs(fitted("ok", first) - fitted("ok", None)).max()
+    assert moved > 1e-3
+
+
 def test_a_hull_block_writes_each_frames_hull_as_a_frame_alone(chain: Path, tmp_path):
     """`run_hulls` (a hull job over a block of frames) writes the files `perfcap hull`
     writes frame by frame, bit for bit; frames and outputs of different lengths are one

@@ -419,12 +419,15 @@ def test_a_bend_seen_only_at_the_hand_is_kept_by_the_soft_rigidity_across_joints
     R, t = patch_transforms(model.vertices, vertices, model.vertex_patch, model.patch_centres)
     start = tr.TrackState(R, t, joints.copy())
     errors = {}
-    for weight in (0.1, 1.0):
+    default = tr.TrackOptions().joint_rigidity
+    for weight in (0.1, default, 1.0):
         fit = tr.fit_frame(pm, targets, start, tr.TrackOptions(joint_rigidity=weight))
         errors[weight] = 1000 * np.linalg.norm(fit.state.joints - joints, axis=1)
-    # Measured: wrist 4.1 mm (every joint within 4.1) at 0.1; 32 mm at 1.
+    # Measured: the wrist (the worst joint) 4.1 mm at 0.1, 11.9 mm at the default 0.3,
+    # 32 mm at 1.
     assert errors[0.1].max() < 10.0
-    assert errors[1.0][wrist] > 3 * errors[0.1][wrist]
+    assert errors[default].max() < 30.0
+    assert errors[1.0][wrist] > 2 * errors[default][wrist] > 4 * errors[0.1][wrist]
 
 
 def test_a_negative_joint_rigidity_is_named_in_one_line():

@@ -60,9 +60,17 @@ model's 5000 vertices). Over those sequences:
 
 ``neighbours = 10``: fewer neighbours are as accurate (k = 3-5: +0.1 %) but leave
 almost no near-joint band (3-9 % of the points in group 1 against 6-11 %); more
-neighbours blur it (k = 40: -0.5 % accuracy). ``distance_factor = 1.5`` is the knee of
-the measured trade-off: at 1.25 the share of the true surface dropped grows to
+neighbours blur it (k = 40: -0.5 % accuracy). On these frames ``distance_factor = 1.5`` is
+the knee of the trade-off: at 1.25 the share of the true surface dropped grows to
 0.02-0.4 %, at 1.0 to 0.2-2.3 %, while at 2.0 the phantom recall falls by 9-61 points.
+Tracking takes 1.0 (the default) all the same, because a tracked previous fit feeds the
+phantom it keeps back into the next frame. A boxer holding a guard still on 4 noisy
+views (phantom volume between the forearm and the face): at 1.5, 45 % of the forearm's
+targets were phantom at the first tracked frame; the fit slid toward them, the next
+partition (from that fit) kept more, 71 % at the fourth frame, and the wrist ended
+14 cm off for 14 frames. At 1.0 the wrist stays within a few cm there (the first frames:
+2 / 21 / 29 / 45 mm against 13 / 64 / 96 / 142 mm). The true surface it drops lies between
+the previous vertices, where the rest of the surface holds the fit.
 Without the motion term the criterion drops 4.6-6.2 % of the true surface in jumping
 jacks (hands move up to 15 cm per frame).
 """
@@ -90,7 +98,7 @@ DEFAULTS: dict[str, Any] = {
     "bone": 0.9,
     "joint": 0.5,
     "keep_fraction": 0.3,
-    "distance_factor": 1.5,
+    "distance_factor": 1.0,
     "neighbours": 10,
     "forest_trees": 50,
 }

@@ -22,6 +22,11 @@ import numpy as np
 
 logger = logging.getLogger("perfcap")
 
+#: Statuses of frames whose fit a recovery corrected: the motion into such a frame is a
+#: correction of the last one's error, not a velocity, so the next frame starts from the
+#: fit itself (no constant-velocity prediction).
+CORRECTED = ("reregistered", "limb-recovered")
+
 #: A fit with more than this fraction of its vertices outside some silhouette (by more
 #: than :data:`LOST_EDGES` model edges) has lost the subject.
 LOST_FRACTION = 0.2
@@ -781,7 +786,9 @@ def recover_limbs(
             "track frame %d: limb re-fit rejected (overlap %.2f%% -> %.2f%%)", frame, old, new
         )
         return result
-    refit.state.prior = result.state.prior
+    # No velocity from this frame (CORRECTED): the last one had lost the limb, so the
+    # motion between the two is the correction, and extrapolated it flings the limb on.
+    refit.state.prior = None
     refit.status = "limb-recovered"
     refit.iterations += result.iterations
     refit.seconds = result.seconds

@@ -977,8 +977,10 @@ def run_track(
         result = track_articulated(tm, prev, tg, opts)
     else:
         pm = patch_model(tm) if patches is None else patches
+        from perfcap.recovery import CORRECTED
+
         prior = None
-        if before_previous is not None:
+        if before_previous is not None and prev["status"] not in CORRECTED:
             older = load_fit(before_previous, tm.n_vertices)
             prior = TrackState(older["patch_R"], older["patch_t"], older["joints"])
         init = TrackState(prev["patch_R"], prev["patch_t"], prev["joints"], prior=prior)

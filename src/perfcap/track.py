@@ -46,15 +46,16 @@ noisy views; numbers are mean joint errors over 14 joints, 20-30 frames):
   every sequence (2 and 3 within 0.3 mm and 0.2 % overlap of each other), but the
   noisy 4-view jumping jacks lose track at 1 (28 mm) and 0.4 (74 mm): the default 3
   keeps a factor 2-3 from that edge.
-- **Soft rigidity across joints** (``joint_rigidity`` 0.1). The rigidity residuals of
+- **Soft rigidity across joints** (``joint_rigidity`` 0.3). The rigidity residuals of
   two neighbouring patches on different parts resist their relative turn, so a bend
   away from the reference pose costs energy that only the data can pay: where the data
   are thin (a 4-view hull around a punching arm), the fit bends the limb back toward
   the reference. From the true pose of such a frame, with only true-surface targets,
-  the elbow drifted 73 mm off at full weight and stayed within 10 mm at 0.1. The
-  skeleton terms hold the joint together. With the limb re-fit's fixes of the same
-  change, fast boxing at 1.5x on 4 noisy views: wrists and ankles 13.3 -> 12.3 mm,
-  longest run over 10 cm 4 -> 1 frames; noisy 4-view kicks 4.2 -> 2.8 mm.
+  the elbow drifted 73 mm off at full weight, 26 mm at 0.3 and 9 mm at 0.1. The
+  skeleton terms hold the joint together. Below 0.3 noisy data bend the joints instead
+  (4 noisy views: jumping jacks 2.8 mm at 0.3, 3.1 at 0.1), and on boxing clips of
+  other bodies 0.3 lost fewer frames (the longest run over 10 cm 3 / 9 at 0.1, 2 / 4 at
+  0.3, two subjects on 4 noisy views).
 - **Stronger bone binding** (``lambda_b`` 10): the surface follows the rigid skeleton
   instead of dragging it (CMU clip 9.4 -> 8.1 mm, noisy kick 6.0 -> 5.1 mm).
 - **Stiff start** (``stiffness_start`` 16, halved per iteration): the first
@@ -63,7 +64,11 @@ noisy views; numbers are mean joint errors over 14 joints, 20-30 frames):
   motions; 6.2 -> 5.3 mm on jumping jacks).
 - **Constant velocity** (``velocity`` 1, :func:`predict_state`): each frame starts
   from the previous fit moved on by the last frame's per-patch rigid motion; one
-  iteration fewer per frame and 8.7 -> 8.1 mm on the CMU clip.
+  iteration fewer per frame and 8.7 -> 8.1 mm on the CMU clip. Not out of a frame a
+  recovery corrected (:data:`perfcap.recovery.CORRECTED`): the motion into it is the
+  correction, and carried on it flung a found arm off again (the CMU clip at 2x on 4
+  views, the frame after a recovery: wrist 154 -> 37 mm; the fast clips' means within
+  +-2 mm either way).
 - **sigma floor 0.3 e** (was 0.5 e): with point-to-plane residuals the floor is no
   longer needed to absorb the vertex spacing, only the hull's voxel quantisation
   (``h / sqrt(12)``, 3 mm at 1 cm voxels); 0.3 e is about twice that at ``e`` = 2 cm
@@ -163,7 +168,7 @@ class TrackOptions:
         mean square whatever the metric.
     joint_rigidity : float
         Weight of the rigidity residuals of neighbouring patches on different parts
-        (across a joint), relative to the others; 1 is the paper's, default 0.1.
+        (across a joint), relative to the others; 1 is the paper's, default 0.3.
         ``huang2013`` only: ``cagniart2010`` has no skeleton to hold a joint together.
     lambda_l : float
         Weight of the skeleton term: the squared changes, in square metres, of the
@@ -250,7 +255,7 @@ class TrackOptions:
     method: str = "huang2013"
     lambda_d: float = 3.0
     lambda_r: float = 1.0
-    joint_rigidity: float = 0.1
+    joint_rigidity: float = 0.3
     lambda_b: float = 10.0
     lambda_l: float = 100.0
     tangential_weight: float = 0.1

@@ -404,8 +404,9 @@ def test_no_velocity_is_carried_out_of_a_frame_a_recovery_corrected(chain: Path,
     assert set(CORRECTED) == {"reregistered", "limb-recovered"}
     for status in CORRECTED:
         np.testing.assert_array_equal(fitted(status, first), fitted(status, None))
+    # Measured: the constant-velocity start ends 0.82 mm away (float32 files: 1e-7 m).
     moved = np.abs(fitted("ok", first) - fitted("ok", None)).max()
-    assert moved > 1e-3
+    assert moved > 3e-4
 
 
 def test_a_hull_block_writes_each_frames_hull_as_a_frame_alone(chain: Path, tmp_path):

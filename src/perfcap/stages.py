@@ -941,6 +941,7 @@ def run_track(
     """
     from perfcap.fit import load_fit, save_fit
     from perfcap.model import load_model
+    from perfcap.recovery import CORRECTED
     from perfcap.track import TrackOptions, TrackState, patch_model, refine_output, track_frame
 
     tm = load_model(model) if loaded is None else loaded
@@ -977,8 +978,6 @@ def run_track(
         result = track_articulated(tm, prev, tg, opts)
     else:
         pm = patch_model(tm) if patches is None else patches
-        from perfcap.recovery import CORRECTED
-
         prior = None
         if before_previous is not None and prev["status"] not in CORRECTED:
             older = load_fit(before_previous, tm.n_vertices)

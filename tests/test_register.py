@@ -94,6 +94,75 @@ def test_segment_distances_against_brute_force():
         assert d[k] == pytest.approx(brute, abs=5e-3)
 
 
+def stamped(camera, points: np.ndarray) -> np.ndarray:
+    """A whole image with a 2x2 stamp at each point in front of the camera, point by point."""
+    image = np.zeros((camera.height, camera.width), bool)
+    pixels, depth = camera.project(points)
+    for (x, y), z in zip(pixels, depth, strict=True):
+        if z > 0:
+            u, v = int(np.floor(x)), int(np.floor(y))
+            image[max(v, 0) : max(v + 2, 0), max(u, 0) : max(u + 2, 0)] = True
+    return image
+
+
+def test_batch_scores_against_drawing_each_candidate_on_the_whole_image():
+    from perfcap.cameras import Camera
+    from perfcap.register.search import BatchScore, SearchView
+    from perfcap.synth import look_at
+
+    rng = np.random.default_rng(3)
+    K = np.array([[300.0, 0.0, 79.5], [0.0, 300.0, 59.5], [0.0, 0.0, 1.0]])
+    cameras = [
+        Camera("front", 160, 120, K, np.eye(3), np.zeros(3)),
+        Camera(
+            "side",
+            160,
+            120,
+            K,
+            *look_at(np.array([3.0, 0.2, 3.0]), np.array([0, 0, 3.0]), np.array([0, -1.0, 0])),
+        ),
+    ]
+    rows, cols = np.mgrid[:120, :160]
+    masks = [
+        (rows - 60) ** 2 + (cols - 80) ** 2 < 30**2,
+        (abs(rows - 55) < 40) & (abs(cols - 90) < 12),
+    ]
+    views = [SearchView(c, m, int(m.sum()), 0.01) for c, m in zip(cameras, masks, strict=True)]
+    base = rng.normal([0, 0, 3], [0.15, 0.3, 0.1], (300, 3))
+    # Limb-like candidates near the body, one off to the side past the images' edges, one
+    # far off every image, and one reaching behind the side camera.
+    centres = rng.normal([0, 0, 3], [0.3, 0.3, 0.1], (12, 3))
+    centres[3] = [0.9, 0.0, 3.0]
+    centres[5] = [50.0, 50.0, 3.0]
+    candidates = centres[:, None] + rng.normal(0, 0.08, (12, 60, 3))
+    candidates[7, :20] = [4.0, 0.2, 3.0] + rng.normal(0, 0.3, (20, 3))
+    grown = [m.copy() for m in masks]
+    for g, m in zip(grown, masks, strict=True):  # the 2x2 stamp's reach, up and left
+        g[:-1] |= m[1:]
+        g[:, :-1] |= m[:, 1:]
+        g[:-1, :-1] |= m[1:, 1:]
+
+    def expected(candidates: np.ndarray) -> np.ndarray:
+        out = np.zeros(len(candidates))
+        for c, points in enumerate(candidates):
+            for camera, mask in zip(cameras, grown, strict=True):
+                drawn = stamped(camera, np.vstack([base, points]))
+                out[c] += np.count_nonzero(drawn ^ mask) / mask.sum() / len(cameras)
+        return out
+
+    batch = BatchScore(views, base, reach=100.0)  # a crop of the whole image
+    got = batch.scores(candidates, chunk=5)
+    np.testing.assert_allclose(got, expected(candidates), rtol=0, atol=1e-12)
+    assert len(set(np.round(got, 9))) > 8  # the candidates are told apart
+    # The candidate off every image scores what the body alone does.
+    alone = batch.scores(candidates[5:6] + 100.0)
+    assert got[5] == pytest.approx(alone[0], abs=1e-12)
+    # A limb's few candidates, drawn over a small part of the image: the body elsewhere
+    # counts as well.
+    limb = base[0] + rng.normal(0, 0.03, (4, 40, 3))
+    np.testing.assert_allclose(batch.scores(limb), expected(limb), rtol=0, atol=1e-12)
+
+
 def test_state_from_joints_gives_back_a_rigid_motion_and_a_pose():
     from perfcap.motion import axis_angle_matrix
 

@@ -431,6 +431,7 @@ class BatchScore:
         import cv2
 
         self.views, self.crops, self.masks, self.bases, self.areas = [], [], [], [], []
+        self.tables = []
         for view in views:
             cam = view.camera if scale == 1.0 else scaled_camera(view.camera, scale)
             mask = view.mask
@@ -447,47 +448,80 @@ class BatchScore:
             x0, x1 = max(cols[0] - pad, 0), min(cols[-1] + pad + 2, cam.width)
             self.views.append(cam)
             self.crops.append((x0, y0, x1 - x0, y1 - y0))
-            self.masks.append(grown[y0:y1, x0:x1].ravel())
+            mask = grown[y0:y1, x0:x1]
+            self.masks.append(mask)
             self.areas.append(max(int(grown.sum()), 1))
-            drawn = np.zeros((y1 - y0) * (x1 - x0), bool)
+            drawn = np.zeros_like(mask)
             if base is not None:
-                drawn = self._draw(len(self.crops) - 1, base[None])[0]
+                u, v = self._pixels(len(self.crops) - 1, base[None])
+                drawn = self._draw(u, v, (0, 0, x1 - x0, y1 - y0))[0]
             self.bases.append(drawn)
+            # Summed-area table of the base's disagreement with the silhouette: what the
+            # pixels outside a batch's box contribute to every candidate's count.
+            table = np.zeros((y1 - y0 + 1, x1 - x0 + 1), np.int64)
+            table[1:, 1:] = np.cumsum(np.cumsum(drawn ^ mask, axis=0), axis=1)
+            self.tables.append(table)
 
-    def _draw(self, k: int, points: np.ndarray) -> np.ndarray:
-        """Stamp-drawn crops of ``(C, n, 3)`` points in view ``k``, ``(C, h * w)`` bool."""
-        x0, y0, w, h = self.crops[k]
+    def _pixels(self, k: int, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Integer pixels ``(C, n)`` u and v, in view ``k``'s crop, of ``(C, n, 3)`` points;
+        a point behind the camera is put off the crop."""
+        cx, cy, _, _ = self.crops[k]
         C, n, _ = points.shape
         pixels, depth = self.views[k].project(points.reshape(-1, 3))
-        u = np.floor(pixels[:, 0]).astype(np.intp) - x0
-        v = np.floor(pixels[:, 1]).astype(np.intp) - y0
+        behind = ~(depth > 0)
+        # Points behind the camera are put far off the crop, where nothing is drawn.
+        pixels[behind] = -2.0 - max(cx, cy)
+        u = np.floor(pixels[:, 0]).astype(np.intp) - cx
+        v = np.floor(pixels[:, 1]).astype(np.intp) - cy
+        return u.reshape(C, n), v.reshape(C, n)
+
+    @staticmethod
+    def _draw(u: np.ndarray, v: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+        """Stamp-drawn ``(C, h, w)`` bool of ``(C, n)`` integer pixels (crop coordinates)
+        over the box ``(x, y, w, h)``; stamps outside the box are dropped."""
+        x0, y0, w, h = box
+        C, n = u.shape
+        u, v = u.ravel() - x0, v.ravel() - y0
         # One pixel per point in a frame one pixel larger, then the 2x2 stamp as two
         # shifted ORs (cheaper than four writes per point).
         W, H = w + 1, h + 1
-        ok = (depth > 0) & (u >= -1) & (v >= -1) & (u < w) & (v < h)
+        ok = (u >= -1) & (v >= -1) & (u < w) & (v < h)
         flat = np.zeros(C * H * W, bool)
         cand = np.repeat(np.arange(C), n)[ok]
         flat[cand * (H * W) + (v[ok] + 1) * W + (u[ok] + 1)] = True
         grid = flat.reshape(C, H, W)
         grid[:, 1:, :] |= grid[:, :-1, :]
         grid[:, :, 1:] |= grid[:, :, :-1]
-        return np.ascontiguousarray(grid[:, 1:, 1:]).reshape(C, h * w)
+        return grid[:, 1:, 1:]
 
     def scores(self, points: np.ndarray, chunk: int = 256) -> np.ndarray:
         """Mean overlap error (fraction) of each candidate's points, ``(C, n, 3) -> (C,)``.
 
         Points drawn outside a crop are not counted (the crops reach far enough that
-        no plausible candidate leaves them).
+        no plausible candidate leaves them). Candidates are drawn only over the box their
+        points span (a limb's reach is a small part of the crop); the pixels outside it
+        count what the base alone does there.
         """
         C = len(points)
         total = np.zeros(C)
-        for start in range(0, C, chunk):
-            pts = points[start : start + chunk]
-            for k in range(len(self.views)):
-                drawn = self._draw(k, pts) | self.bases[k][None]
-                total[start : start + len(pts)] += (
-                    np.count_nonzero(drawn ^ self.masks[k][None], axis=1) / self.areas[k]
-                )
+        for k in range(len(self.views)):
+            u, v = self._pixels(k, points)
+            _, _, w, h = self.crops[k]
+            # The box the stamps can touch: a point stamps its pixel and the next ones.
+            x0, x1 = max(int(u.min(initial=w)), 0), min(int(u.max(initial=-2)) + 2, w)
+            y0, y1 = max(int(v.min(initial=h)), 0), min(int(v.max(initial=-2)) + 2, h)
+            box = (x0, y0, max(x1 - x0, 0), max(y1 - y0, 0))
+            x1, y1 = x0 + box[2], y0 + box[3]
+            table = self.tables[k]
+            inside = table[y1, x1] - table[y0, x1] - table[y1, x0] + table[y0, x0]
+            outside = int(table[-1, -1] - inside)
+            base = self.bases[k][y0:y1, x0:x1]
+            mask = self.masks[k][y0:y1, x0:x1]
+            for start in range(0, C, chunk):
+                end = start + chunk
+                drawn = self._draw(u[start:end], v[start:end], box) | base
+                mismatch = np.count_nonzero(drawn ^ mask, axis=(1, 2)) + outside
+                total[start:end] += mismatch / self.areas[k]
         return total / len(self.views)
 
 

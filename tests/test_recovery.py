@@ -221,9 +221,16 @@ def test_unexplained_patches_are_the_hull_surface_the_fit_leaves_uncovered():
     assert unexplained_patches(hull, cams, masks, both, faces, 0.02)[0] == []
 
 
-def test_a_lost_forearm_is_found_again(jump, monkeypatch):
-    """The fit of frame 2 is given with its left forearm folded up by 100 degrees (as a
-    punch outrunning the tracker leaves it): the limb search finds the hanging arm in
+@pytest.mark.parametrize(
+    ("angle", "folded_off", "found_off", "joints_off"),
+    # Measured: folded by 100 degrees the wrist is 363 mm off, found again 2.4 mm (the
+    # joints 2.5 mm); by 15.5 degrees (a fist left behind, 0.0058 m^2 of the hull left
+    # unexplained, 0.36% of the surface) 64 mm off, found again 2.3 mm.
+    [(100.0, 200.0, 7.0, 6.0), (15.5, 40.0, 7.0, 6.0)],
+)
+def test_a_lost_forearm_is_found_again(jump, monkeypatch, angle, folded_off, found_off, joints_off):
+    """The fit of frame 2 is given with its left forearm folded up by ``angle`` degrees (as
+    a punch outrunning the tracker leaves it): the limb search finds the hanging arm in
     the silhouettes and the frame is fitted again from there."""
     from perfcap.model import model_from_dataset
     from perfcap.motion import axis_angle_matrix
@@ -245,7 +252,7 @@ def test_a_lost_forearm_is_found_again(jump, monkeypatch):
             return result
         joints = result.state.joints
         forearm = joints[wrist] - joints[elbow]
-        turn = axis_angle_matrix(np.cross(forearm, [0.0, 1.0, 0.0]), np.deg2rad(100.0))
+        turn = axis_angle_matrix(np.cross(forearm, [0.0, 1.0, 0.0]), np.deg2rad(angle))
         glob = np.tile(np.eye(3), (15, 1, 1))
         glob[elbow] = turn
         after = joints.copy()
@@ -267,16 +274,15 @@ def test_a_lost_forearm_is_found_again(jump, monkeypatch):
     monkeypatch.setattr(tr, "track_frame", fold_on_second)
     folded = list(track_sequence(ds, frames=[0, 1, 2], track_options={"recover_limbs": False}))
     wrist_off = 1000 * np.linalg.norm(folded[-1].fit.state.joints[wrist] - truth[2][wrist])
-    assert folded[-1].fit.status == "ok" and wrist_off > 200.0
+    assert folded[-1].fit.status == "ok" and wrist_off > folded_off
     calls.clear()
     found = list(track_sequence(ds, frames=[0, 1, 2]))
     fit = found[-1].fit
     wrist_err = 1000 * np.linalg.norm(fit.state.joints[wrist] - truth[2][wrist])
-    # Measured: folded 363 mm off; found again, the wrist 2.4 mm and the joints 2.5 mm.
     assert fit.status == "limb-recovered"
     assert fit.state.prior is None  # the next frame carries no velocity out of the correction
-    assert wrist_err < 7.0
-    assert 1000 * joint_error(fit.state.joints, truth[2]) < 6.0
+    assert wrist_err < found_off
+    assert 1000 * joint_error(fit.state.joints, truth[2]) < joints_off
 
 
 def test_limb_moves_swivel_about_the_end_turn_the_limb_or_the_lower_bone():

@@ -283,8 +283,14 @@ def recover_if_lost(
 LIMB_MARGIN = 2.0
 
 #: Unexplained hull patches smaller than this share of the model's surface area are
-#: left to the tracker (a forearm with its hand is about 2.5 % of a body's surface).
-LIMB_AREA = 0.005
+#: left to the tracker. A hand is about 2 % of a body's surface, a forearm with its hand
+#: 5 % (three bodies measured); a fist the fit left 6 cm behind leaves 0.36 % in one
+#: patch (8 views, more split off). Measured on the 30 clips of the fast and smooth
+#: suites, 0.25 % against 0.5 %: on the 17 clips of 4 noisy views, runs of frames off by
+#: 10 cm shorter on 3 (boxA 4 -> 1, cmuC 4 -> 3) and longer on none, wrist and ankle
+#: errors lower on 8 (boxing at 1.5x 11.6 -> 8.9 mm, CMU at 3x 15.0 -> 13.6) and higher
+#: on 2 (boxA 17.1 -> 18.0, boxD 12.8 -> 12.9); on the 13 clips of 8 views, the same.
+LIMB_AREA = 0.0025
 
 #: A limb is searched for when an unexplained patch lies within this multiple of the
 #: limb's length (its two bones) from its root joint.

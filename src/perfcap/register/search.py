@@ -508,10 +508,10 @@ class BatchScore:
             u, v = self._pixels(k, points)
             _, _, w, h = self.crops[k]
             # The box the stamps can touch: a point stamps its pixel and the next ones.
-            x0, x1 = max(int(u.min(initial=w)), 0), min(int(u.max(initial=-2)) + 2, w)
-            y0, y1 = max(int(v.min(initial=h)), 0), min(int(v.max(initial=-2)) + 2, h)
-            box = (x0, y0, max(x1 - x0, 0), max(y1 - y0, 0))
-            x1, y1 = x0 + box[2], y0 + box[3]
+            x0, y0 = max(int(u.min(initial=w)), 0), max(int(v.min(initial=h)), 0)
+            x1 = max(min(int(u.max(initial=-2)) + 2, w), x0)
+            y1 = max(min(int(v.max(initial=-2)) + 2, h), y0)
+            box = (x0, y0, x1 - x0, y1 - y0)
             table = self.tables[k]
             inside = table[y1, x1] - table[y0, x1] - table[y1, x0] + table[y0, x0]
             outside = int(table[-1, -1] - inside)

@@ -41,11 +41,13 @@ MAN = {
     "shin": 0.93,
     "shoulders": 1.1,
 }
-# Tracking 10 frames of MAN's kick (see the test): measured 3 mm from the true model and
-# 13-17 mm from the registered one (the registration's own joint error carries over;
-# the issue's bar of 1.5x the true model's error is not met). Bounds about 2x.
-TRUE_TRACK_BOUND_MM = 6.0
-REGISTERED_TRACK_BOUND_MM = 30.0
+# Tracking 10 frames of MAN's kick (see the test): measured 1.9 mm from the true model and
+# 10.3 mm from the registered one (13-17 mm before the late hull term held only vertices
+# outside the hull; the registration's own joint error carries over, mostly the elbows
+# of arms held straight; the issue's bar of 1.5x the true model's error is not met).
+# Bounds about 2x.
+TRUE_TRACK_BOUND_MM = 5.0
+REGISTERED_TRACK_BOUND_MM = 20.0
 
 
 def synth(out: Path, frames: int = 1, **changes) -> Path:
@@ -201,6 +203,67 @@ def test_limit_violations_tell_a_kick_from_a_leg_thrown_backwards():
     assert np.sum(limit_violations(backward, body.joints)) > 0.3
 
 
+def test_the_late_hull_term_holds_only_vertices_outside_the_hull():
+    """The hull contains the subject: late in the fit only a vertex beyond it is pulled
+    back, and a body inside it is not pulled out into its phantom volume."""
+    from types import SimpleNamespace
+
+    import trimesh
+
+    from perfcap.register.fit import hull_term
+
+    hull = trimesh.creation.icosphere(subdivisions=4, radius=0.5)
+    obs = SimpleNamespace(
+        hull_points=np.asarray(hull.vertices), hull_normals=np.asarray(hull.vertex_normals)
+    )
+    body = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
+    for scale, outside in (([0.9, 0.9, 0.9], 0), ([1.2, 1.0, 0.8], None)):
+        v = np.asarray(body.vertices) * scale
+        normals = v / np.linalg.norm(v, axis=1, keepdims=True)
+        both = hull_term(obs, v, normals, 1.0, 0.5)
+        late = hull_term(obs, v, normals, 1.0, 0.5, outside_only=True)
+        assert len(both[0]) > 0.9 * len(obs.hull_points)
+        keep = both[1] > 0
+        for a, b in zip(late, (x[keep] for x in both), strict=True):
+            np.testing.assert_array_equal(a, b)
+        # Point-to-plane on a sphere: s > 0 only for a vertex outside it.
+        assert np.all(np.linalg.norm(v[late[0]], axis=1) > 0.5)
+        if outside == 0:
+            assert len(late[0]) == 0  # a body inside the hull is left alone
+        else:
+            assert 0 < len(late[0]) < len(both[0])
+            np.testing.assert_allclose(late[3], 1.0 / len(obs.hull_points))  # still a mean
+
+
+def test_the_shape_prior_weighs_the_silhouettes_unexplained_spread_per_view():
+    from perfcap.register.fit import data_shape_prior
+
+    terms = {"outside": 3e-6, "uncovered": 1e-6, "hull": 1.0, "floor": 1.0}
+    assert data_shape_prior(terms, 8, 4e-6) == pytest.approx(5e-7)  # hull, floor ignored
+    assert data_shape_prior(terms, 4, 4e-6) == pytest.approx(1e-6)  # fewer views: stronger
+    assert data_shape_prior({"outside": 1e-4, "uncovered": 0.0}, 4, 4e-6) == 4e-6  # capped
+
+
+def test_a_deep_squat_is_within_the_knee_limit_and_a_knee_bent_forward_is_not():
+    """In a squat the torso pitches forward, so in its frame the thigh points forward and
+    a little up while the shin hangs down: the knee bends toward the back of the thigh
+    (the synthetic squat's first frame measured 0.55 beyond the limit when the knee's
+    front was taken from the forward axis)."""
+    from perfcap.register.search import plausible_lower
+
+    body = R.shape_subject(Shape())
+    thigh, shin = np.array([0.11, -0.97, 0.21]), np.array([0.1, 0.04, -0.99])
+    wrong = np.array([0.0, -0.3, 0.95])  # the shin up the thigh's front
+    state = set_direction(rest_articulated_state(), body.joints, J["hip_l"], J["knee_l"], thigh)
+    squat = set_direction(state, body.joints, J["knee_l"], J["ankle_l"], shin)
+    assert np.sum(limit_violations(squat, body.joints)) == 0.0
+    bent_forward = set_direction(state, body.joints, J["knee_l"], J["ankle_l"], wrong)
+    assert np.sum(limit_violations(bent_forward, body.joints)) > 0.5
+    unit = thigh / np.linalg.norm(thigh)
+    allowed = plausible_lower(unit, np.array([shin, wrong]) / [[np.linalg.norm(shin)], [1.0]], True)
+    assert allowed.tolist() == [True, False]
+
+
 def test_unpose_inverts_the_skinning():
     body = R.shape_subject(Shape(stature=1.8))
     rng = np.random.default_rng(1)
@@ -219,15 +282,16 @@ def test_unpose_inverts_the_skinning():
 @pytest.mark.parametrize(
     ("name", "shape", "changes", "joint_bound"),
     [
-        # A 1.56 m woman mid-jump, arms above her head (measured 5.8 mm).
-        ("jacks", WOMAN, {"motion": "jumping_jacks", "start": 20}, 13.0),
-        # A 1.93 m man on one leg, the other knee up (measured 10-14 mm).
-        ("kick", MAN, {"motion": "kick", "start": 25}, 30.0),
+        # A 1.56 m woman mid-jump, arms above her head (measured 4.5 mm).
+        ("jacks", WOMAN, {"motion": "jumping_jacks", "start": 20}, 10.0),
+        # A 1.93 m man on one leg, the other knee up (measured 9.7 mm: the elbows of his
+        # straight arms are 26 mm off, his upper arms' 1.1 length scale fitted 1.05).
+        ("kick", MAN, {"motion": "kick", "start": 25}, 20.0),
     ],
 )
 def test_registration_bars_on_8_clean_views(tmp_path, name, shape, changes, joint_bound):
     reg, joint_mm, surface_mm = register(synth(tmp_path / name, shape=shape, **changes))
-    # Measured: surface 1.3 / 1.7 mm, overlap 1.5 / 1.3 %; the issue's bars are 30 mm,
+    # Measured: surface 1.15 / 1.38 mm, overlap 1.49 / 1.16 %; the issue's bars are 30 mm,
     # 10 mm and 3 %.
     assert joint_mm < joint_bound
     assert surface_mm < 3.5
@@ -250,9 +314,11 @@ def test_registration_of_a_dressed_subject_in_a_y_up_world_through_a_lens(tmp_pa
         start=12,
     )
     reg, joint_mm, surface_mm = register(path)
-    # Measured: joint 43 mm (the legs inside the skirt are 6-12 cm off: nothing shows
-    # them), surface 5.8 mm, overlap 5.2 %; the clean bare bodies: 6-16 mm, 1-2 mm, 1-2 %.
-    assert joint_mm < 90.0
+    # Measured: joint 25.5 mm (43.5 when the late hull term still pulled the body out
+    # into the skirt: the legs inside it are what nothing shows), surface 6.3 mm, overlap
+    # 8.1 % (5.1 % then: the four refinement passes do not reach all of the skirt); the
+    # clean bare bodies: 3-6 mm, 1-1.5 mm, 1-1.6 %.
+    assert joint_mm < 60.0
     assert surface_mm < 12.0
     assert reg.mean_overlap < 10.0
     assert reg.shape.stature == pytest.approx(1.7, abs=0.2)

@@ -23,8 +23,10 @@ registered to the first frame. This module makes one from the shape space of
    :func:`perfcap.silhouette.outside_residuals`) and observed contour that the model
    leaves uncovered pulls the model's outline out
    (:func:`perfcap.silhouette.uncovered_residuals`). The hull, always too fat, adds a
-   weak point-to-plane term that fades over the iterations; priors keep the shape near
-   MakeHuman's average and the limbs untwisted.
+   weak point-to-plane term that fades over the iterations and, once the pose is found
+   (the second half), only holds vertices from leaving it; priors keep the limbs
+   untwisted and the shape near MakeHuman's average, weighed by what the silhouettes
+   leave unexplained per view (:func:`perfcap.register.fit.data_shape_prior`).
 4. **Free-form refinement** (:func:`perfcap.refinement.refine_surface`): a smooth
    displacement of every vertex toward the same two-sided silhouette residuals
    (Laplacian smoothness, sparse least squares), so that loose clothes, a skirt or hair
@@ -115,7 +117,8 @@ class RegisterOptions:
     iterations : int
         Gauss-Newton iterations of the pose and shape fit.
     lambda_hull : float
-        Weight of the hull term at the start of the fit (it fades to a tenth).
+        Weight of the hull term at the start of the fit (it fades to a tenth; in the
+        second half it only pulls in vertices outside the hull).
     silhouette_px : float
         Cauchy scale of the silhouette residuals, pixels.
     gate : float
@@ -129,7 +132,9 @@ class RegisterOptions:
         Weight of the prior against twisting a limb about its bone, m^2 per rad^2 (the
         data terms are mean squared contour distances in m^2).
     shape_prior : float
-        Weight of the shape prior, m^2 per squared prior standard deviation.
+        Largest weight of the shape prior, m^2 per squared prior standard deviation.
+        Once the pose is found the weight is the silhouettes' unexplained energy per
+        view when that is smaller (:func:`perfcap.register.fit.data_shape_prior`).
     limits : float
         Weight of the joint-limit prior (:func:`limit_violations`), m^2 per unit of
         violation squared.

@@ -4,7 +4,7 @@ priors."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -27,6 +27,7 @@ from perfcap.register.subject import (
     Subject,
     pose,
     shape_subject,
+    thigh_front,
 )
 from perfcap.rotations import log_so3
 from perfcap.shape import PARAMETER_RANGES, SEGMENTS, Shape
@@ -114,14 +115,55 @@ def silhouette_terms(
 
 
 def hull_term(
-    obs: Observation, posed: np.ndarray, normals: np.ndarray, weight: float, gate: float
+    obs: Observation,
+    posed: np.ndarray,
+    normals: np.ndarray,
+    weight: float,
+    gate: float,
+    outside_only: bool = False,
 ) -> tuple:
-    """Point-to-plane hull residuals ``n_y . (x_v - y)`` in the offset-direction form."""
+    """Point-to-plane hull residuals ``n_y . (x_v - y)`` in the offset-direction form.
+
+    With ``outside_only`` only the pairs whose vertex lies beyond the hull (``s > 0``)
+    count. The hull contains the subject, so a vertex inside it is no evidence; paired
+    both ways, the hull's phantom volume (between the legs, under the arms, in a bent
+    body's concavities) pulls the body fatter and its joints off.
+    """
     query, match = hull_pairs(obs, posed, normals, gate)
     n = obs.hull_normals[query]
     s = np.einsum("ij,ij->i", posed[match] - obs.hull_points[query], n)
     w = np.full(len(query), weight / max(len(obs.hull_points), 1))  # a mean over the samples
+    if outside_only:
+        keep = s > 0
+        return match[keep], s[keep], n[keep], w[keep]
     return match, s, n, w
+
+
+def data_shape_prior(terms: dict, views: int, cap: float) -> float:
+    """Weight of the shape prior from the fit's own silhouette residuals.
+
+    The silhouette energies are mean squared contour distances (m^2); once the pose is
+    found, their sum is the spread the data leave unexplained. The residuals along one
+    view's contour are strongly correlated, so the views count as the independent
+    observations of the shape, and the prior's weight is that spread over their number
+    (a Gaussian prior weighed against a mean of ``views`` observations). Clean views
+    let the shape follow them; noisy or few views keep it nearer the average.
+
+    Parameters
+    ----------
+    terms : dict
+        Energies of the fit's terms (``outside`` and ``uncovered`` are read), m^2.
+    views : int
+        Views seeing the subject.
+    cap : float
+        Largest weight (``RegisterOptions.shape_prior``).
+
+    Returns
+    -------
+    float, m^2 per squared prior standard deviation
+    """
+    spread = float(terms.get("outside", 0.0) + terms.get("uncovered", 0.0))
+    return min(cap, spread / max(views, 1))
 
 
 def residual_rows(
@@ -191,10 +233,9 @@ def limit_violations(state: ArticulatedState, rest_joints: np.ndarray) -> np.nda
                 max(0.0, -0.35 - lateral),
                 max(0.0, -0.6 - upper @ FORWARD),
             ]
-            # A knee bends backwards only (undefined for a thigh along the forward axis).
-            fwd = FORWARD - (FORWARD @ upper) * upper
-            norm = np.linalg.norm(fwd)
-            out.append(max(0.0, lower @ fwd / norm - 0.25) if norm > 0.1 else 0.0)
+            # A knee bends backwards only, whichever way the thigh points.
+            front = thigh_front(upper)
+            out.append(max(0.0, lower @ front - 0.25) if front is not None else 0.0)
         else:
             out += [max(0.0, -0.6 - lateral), max(0.0, -0.75 - upper @ FORWARD)]
     return np.asarray(out)
@@ -257,13 +298,13 @@ class PoseShapeFit:
     iterations: int
 
 
-def _evaluate(subject, state, obs, options, lam_hull, gate, fit_shape, beta):
-    """Posed mesh and residuals at a state."""
+def _evaluate(subject, state, obs, options, lam_hull, gate, fit_shape, beta, late=False):
+    """Posed mesh and residuals at a state (``late``: the hull term outside only)."""
     posed, joints = pose(subject, state)
     normals = vertex_normals(posed, subject.faces)
     parts = silhouette_terms(obs, posed, normals, subject.faces, options, options.uncovered_weight)
     if lam_hull > 0:
-        parts.append(("hull", hull_term(obs, posed, normals, lam_hull, gate)))
+        parts.append(("hull", hull_term(obs, posed, normals, lam_hull, gate, late)))
     parts.append(("floor", floor_term(obs, posed)))
     res = _stack(parts)
     prior = prior_residuals(state, beta, subject.joints, options, fit_shape)
@@ -328,8 +369,14 @@ def fit_pose_shape(
         iterations = it + 1
         frac = it / max(options.iterations - 1, 1)
         lam_hull = options.lambda_hull * (1.0 - 0.9 * frac)
+        # In the second half the pose is found: the hull only bounds the body from
+        # outside, and the shape prior weighs as much as the silhouettes leave unexplained.
+        late = it >= options.iterations // 2
+        if late and fit_shape and it == options.iterations // 2 and energy_terms:
+            weight = data_shape_prior(energy_terms, len(obs.fields), options.shape_prior)
+            options = replace(options, shape_prior=weight)
         posed, joints, normals, res, prior = _evaluate(
-            subject, state, obs, options, lam_hull, gate, fit_shape, beta
+            subject, state, obs, options, lam_hull, gate, fit_shape, beta, late
         )
         energy = res.energy() + float(prior @ prior)
         energy_terms = dict(res.terms, prior=float(prior @ prior))

@@ -35,6 +35,7 @@ from perfcap.register.subject import (
     set_direction,
     shape_subject,
     surface_centroid,
+    thigh_front,
 )
 from perfcap.skeleton import CHILDREN, N_JOINTS, PARENTS, PART_JOINTS
 
@@ -322,10 +323,10 @@ def plausible_lower(upper: np.ndarray, d: np.ndarray, leg: bool) -> np.ndarray:
     within 30 degrees of the leg's sagittal plane."""
     ok = d @ upper >= np.cos(np.deg2rad(150.0))
     if leg:
-        fwd = FORWARD - (FORWARD @ upper) * upper
+        front = thigh_front(upper)
         side = LEFT - (LEFT @ upper) * upper
-        if np.linalg.norm(fwd) > 0.1:
-            ok &= d @ (fwd / np.linalg.norm(fwd)) <= 0.25
+        if front is not None:
+            ok &= d @ front <= 0.25
         if np.linalg.norm(side) > 0.1:
             ok &= np.abs(d @ (side / np.linalg.norm(side))) <= 0.5
     return ok

@@ -253,6 +253,29 @@ def pose(subject: Subject, state: ArticulatedState) -> tuple[np.ndarray, np.ndar
     return vertices, joints
 
 
+def thigh_front(upper: np.ndarray) -> np.ndarray | None:
+    """Unit direction of a thigh's front, perpendicular to it in the sagittal plane.
+
+    A knee bends toward the back of the thigh only: a shin may not point along this.
+    It is the thigh turned 90 degrees forward about the body's left axis: ``FORWARD``
+    for a thigh hanging down, ``UP`` for a thigh raised level in front (a squat, a knee
+    lifted). None for a thigh along the left axis, where the sagittal plane is
+    undefined.
+
+    Parameters
+    ----------
+    upper : (3,) float
+        Unit thigh direction in the body frame.
+
+    Returns
+    -------
+    (3,) float or None
+    """
+    front = np.cross(upper, LEFT)
+    norm = float(np.linalg.norm(front))
+    return front / norm if norm > 0.1 else None
+
+
 def body_axes(up: np.ndarray) -> np.ndarray:
     """World-from-body rotation for heading 0: the body's +Z onto ``up`` (minimal turn)."""
     return rotation_between(np.array([0.0, 0.0, 1.0]), up)

@@ -239,9 +239,10 @@ def test_the_shape_prior_weighs_the_silhouettes_unexplained_spread_per_view():
     from perfcap.register.fit import data_shape_prior
 
     terms = {"outside": 3e-6, "uncovered": 1e-6, "hull": 1.0, "floor": 1.0}
-    assert data_shape_prior(terms, 8, 4e-6) == pytest.approx(5e-7)  # hull, floor ignored
-    assert data_shape_prior(terms, 4, 4e-6) == pytest.approx(1e-6)  # fewer views: stronger
-    assert data_shape_prior({"outside": 1e-4, "uncovered": 0.0}, 4, 4e-6) == 4e-6  # capped
+    # 16 independent pieces of contour per view; the hull and floor are no silhouette.
+    assert data_shape_prior(terms, 8, 4e-6) == pytest.approx(4e-6 / 128)
+    assert data_shape_prior(terms, 4, 4e-6) == pytest.approx(4e-6 / 64)  # fewer: stronger
+    assert data_shape_prior({"outside": 1e-3, "uncovered": 0.0}, 4, 4e-6) == 4e-6  # capped
 
 
 def test_a_deep_squat_is_within_the_knee_limit_and_a_knee_bent_forward_is_not():

@@ -26,7 +26,7 @@ registered to the first frame. This module makes one from the shape space of
    weak point-to-plane term that fades over the iterations and, once the pose is found
    (the second half), only holds vertices from leaving it; priors keep the limbs
    untwisted and the shape near MakeHuman's average, weighed by what the silhouettes
-   leave unexplained per view (:func:`perfcap.register.fit.data_shape_prior`).
+   leave unexplained (:func:`perfcap.register.fit.data_shape_prior`).
 4. **Free-form refinement** (:func:`perfcap.refinement.refine_surface`): a smooth
    displacement of every vertex toward the same two-sided silhouette residuals
    (Laplacian smoothness, sparse least squares), so that loose clothes, a skirt or hair
@@ -133,8 +133,9 @@ class RegisterOptions:
         data terms are mean squared contour distances in m^2).
     shape_prior : float
         Largest weight of the shape prior, m^2 per squared prior standard deviation.
-        Once the pose is found the weight is the silhouettes' unexplained energy per
-        view when that is smaller (:func:`perfcap.register.fit.data_shape_prior`).
+        Once the pose is found the weight is the silhouettes' unexplained energy over
+        16 pieces of contour per view when that is smaller
+        (:func:`perfcap.register.fit.data_shape_prior`).
     limits : float
         Weight of the joint-limit prior (:func:`limit_violations`), m^2 per unit of
         violation squared.

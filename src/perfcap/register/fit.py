@@ -139,15 +139,26 @@ def hull_term(
     return match, s, n, w
 
 
+#: Independent observations of the shape per view, for :func:`data_shape_prior`: a
+#: view's contour residuals are correlated along the contour, and a piece about one side
+#: of one body part long (ten parts, most seen from two sides) moves together.
+CONTOUR_PIECES = 16
+
+
 def data_shape_prior(terms: dict, views: int, cap: float) -> float:
     """Weight of the shape prior from the fit's own silhouette residuals.
 
     The silhouette energies are mean squared contour distances (m^2); once the pose is
-    found, their sum is the spread the data leave unexplained. The residuals along one
-    view's contour are strongly correlated, so the views count as the independent
-    observations of the shape, and the prior's weight is that spread over their number
-    (a Gaussian prior weighed against a mean of ``views`` observations). Clean views
-    let the shape follow them; noisy or few views keep it nearer the average.
+    found, their sum is the spread the data leave unexplained, the variance of a
+    Gaussian likelihood. Weighed against a mean of ``n`` independent observations, a
+    prior of unit-variance terms takes that variance over ``n``; here ``n`` is
+    :data:`CONTOUR_PIECES` per view. Clean views let the shape follow them; noisy or
+    few views keep it nearer the average.
+
+    Measured on ``benchmarks/bench_register.py``'s first frames: one observation per
+    view kept the shape too near the average (8 clean views: 3.3-5.6 mm against
+    1.0-4.2 mm); 4 and 16 per view did alike; 256 let a bent body's stature drift (bend,
+    8 views: 4.0 -> 7.4 mm).
 
     Parameters
     ----------
@@ -163,7 +174,7 @@ def data_shape_prior(terms: dict, views: int, cap: float) -> float:
     float, m^2 per squared prior standard deviation
     """
     spread = float(terms.get("outside", 0.0) + terms.get("uncovered", 0.0))
-    return min(cap, spread / max(views, 1))
+    return min(cap, spread / (max(views, 1) * CONTOUR_PIECES))
 
 
 def residual_rows(

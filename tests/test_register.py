@@ -42,12 +42,12 @@ MAN = {
     "shoulders": 1.1,
 }
 # Tracking 10 frames of MAN's kick (see the test): measured 1.9 mm from the true model and
-# 10.3 mm from the registered one (13-17 mm before the late hull term held only vertices
-# outside the hull; the registration's own joint error carries over, mostly the elbows
-# of arms held straight; the issue's bar of 1.5x the true model's error is not met).
-# Bounds about 2x.
+# 3.8 mm from the registered one (13-17 mm before the late hull term held only vertices
+# outside the hull and the shape prior weighed the silhouettes' residuals; the
+# registration's own joint error carries over, mostly the elbows of arms held straight;
+# the issue's bar of 1.5x the true model's error is not met). Bounds about 2x.
 TRUE_TRACK_BOUND_MM = 5.0
-REGISTERED_TRACK_BOUND_MM = 20.0
+REGISTERED_TRACK_BOUND_MM = 8.0
 
 
 def synth(out: Path, frames: int = 1, **changes) -> Path:
@@ -283,21 +283,21 @@ def test_unpose_inverts_the_skinning():
 @pytest.mark.parametrize(
     ("name", "shape", "changes", "joint_bound"),
     [
-        # A 1.56 m woman mid-jump, arms above her head (measured 4.5 mm).
-        ("jacks", WOMAN, {"motion": "jumping_jacks", "start": 20}, 10.0),
-        # A 1.93 m man on one leg, the other knee up (measured 9.7 mm: the elbows of his
-        # straight arms are 26 mm off, his upper arms' 1.1 length scale fitted 1.05).
-        ("kick", MAN, {"motion": "kick", "start": 25}, 20.0),
+        # A 1.56 m woman mid-jump, arms above her head (measured 3.6 mm).
+        ("jacks", WOMAN, {"motion": "jumping_jacks", "start": 20}, 8.0),
+        # A 1.93 m man on one leg, the other knee up (measured 3.2 mm; the elbows of his
+        # straight arms 9 mm off).
+        ("kick", MAN, {"motion": "kick", "start": 25}, 8.0),
     ],
 )
 def test_registration_bars_on_8_clean_views(tmp_path, name, shape, changes, joint_bound):
     reg, joint_mm, surface_mm = register(synth(tmp_path / name, shape=shape, **changes))
-    # Measured: surface 1.15 / 1.38 mm, overlap 1.49 / 1.16 %; the issue's bars are 30 mm,
+    # Measured: surface 1.02 / 1.25 mm, overlap 1.35 / 1.18 %; the issue's bars are 30 mm,
     # 10 mm and 3 %.
     assert joint_mm < joint_bound
     assert surface_mm < 3.5
     assert reg.mean_overlap < 3.0
-    assert reg.shape.stature == pytest.approx(shape["stature"], abs=0.06)
+    assert reg.shape.stature == pytest.approx(shape["stature"], abs=0.02)  # 2-3 mm off
 
 
 @pytest.mark.slow
@@ -315,14 +315,14 @@ def test_registration_of_a_dressed_subject_in_a_y_up_world_through_a_lens(tmp_pa
         start=12,
     )
     reg, joint_mm, surface_mm = register(path)
-    # Measured: joint 25.5 mm (43.5 when the late hull term still pulled the body out
-    # into the skirt: the legs inside it are what nothing shows), surface 6.3 mm, overlap
-    # 8.1 % (5.1 % then: the four refinement passes do not reach all of the skirt); the
-    # clean bare bodies: 3-6 mm, 1-1.5 mm, 1-1.6 %.
-    assert joint_mm < 60.0
+    # Measured: joint 23.0 mm (43.5 when the late hull term still pulled the body out
+    # into the skirt: the legs inside it are what nothing shows), surface 5.7 mm, overlap
+    # 7.0 % (5.1 % then: the four refinement passes do not reach all of the skirt); the
+    # clean bare bodies: 1-5 mm, 1-1.5 mm, 1-1.6 %.
+    assert joint_mm < 50.0
     assert surface_mm < 12.0
     assert reg.mean_overlap < 10.0
-    assert reg.shape.stature == pytest.approx(1.7, abs=0.2)
+    assert reg.shape.stature == pytest.approx(1.7, abs=0.15)  # measured 1.765 m
 
 
 # --------------------------------------------------------------------------- errors

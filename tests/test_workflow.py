@@ -384,9 +384,10 @@ def test_a_dataset_without_model_is_registered_and_a_held_out_view_scored(tmp_pa
     assert "cam03" not in read_hull(res / "hull" / "000001.ply").views_used
     summary = json.loads((res / "eval" / "summary.json").read_text())
     metrics = summary["metrics"]
-    # Measured: joint 5-7 mm, surface 1.3-1.5 mm, fitted overlap 1.4-1.6 %, cam03 about
-    # the same (the registration and tracking never saw it).
-    assert metrics["joint_mm"]["mean"] < 15.0
+    # Measured: joint 2.2 mm (5-7 mm before the registration's late hull term and its
+    # shape prior from the silhouettes' residuals), surface 1.2 mm, fitted overlap 1.4 %,
+    # cam03 1.9 % (the registration and tracking never saw it).
+    assert metrics["joint_mm"]["mean"] < 6.0
     assert metrics["surface_mm"]["mean"] < 3.5
     assert metrics["overlap_pct"]["mean"] < 3.0
     assert metrics["holdout_overlap"]["mean"] < 4.0

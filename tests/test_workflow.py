@@ -422,10 +422,10 @@ def test_the_real_crane_tracks_from_calibration_and_silhouettes_alone(tmp_path: 
     assert summary["frames"] == 20
     assert set(summary["status"]) <= {"reference", "ok", "retried", "reregistered"}
     metrics = summary["metrics"]
-    # Measured (benchmarks/bench_register.py): the seven fitted views 3.07 %, Camera1
-    # 6.02 % (7.61 % before the registration's late hull term held only vertices outside
+    # Measured (benchmarks/bench_register.py): the seven fitted views 2.84 %, Camera1
+    # 6.70 % (7.61 % before the registration's late hull term held only vertices outside
     # the hull, 8.52 % before each tracked surface was refined toward the silhouettes).
-    # The bars: < 4 % fitted (all 8 views fitted: 2.81 %), Camera1 < 8 %. The
+    # The bars: < 4 % fitted (all 8 views fitted: 2.89 %), Camera1 < 8 %. The
     # run is deterministic (seeded, single-threaded solves), so the bar itself is the
     # bound.
     assert metrics["overlap_pct"]["mean"] < 4.0

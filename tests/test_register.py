@@ -260,8 +260,9 @@ def test_a_deep_squat_is_within_the_knee_limit_and_a_knee_bent_forward_is_not():
     assert np.sum(limit_violations(squat, body.joints)) == 0.0
     bent_forward = set_direction(state, body.joints, J["knee_l"], J["ankle_l"], wrong)
     assert np.sum(limit_violations(bent_forward, body.joints)) > 0.5
-    unit = thigh / np.linalg.norm(thigh)
-    allowed = plausible_lower(unit, np.array([shin, wrong]) / [[np.linalg.norm(shin)], [1.0]], True)
+    shins = np.array([shin, wrong])
+    shins /= np.linalg.norm(shins, axis=1, keepdims=True)
+    allowed = plausible_lower(thigh / np.linalg.norm(thigh), shins, True)
     assert allowed.tolist() == [True, False]
 
 

@@ -383,7 +383,7 @@ def fit_pose_shape(
         # In the second half the pose is found: the hull only bounds the body from
         # outside, and the shape prior weighs as much as the silhouettes leave unexplained.
         late = it >= options.iterations // 2
-        if late and fit_shape and it == options.iterations // 2 and energy_terms:
+        if fit_shape and it == options.iterations // 2 and energy_terms:
             weight = data_shape_prior(energy_terms, len(obs.fields), options.shape_prior)
             options = replace(options, shape_prior=weight)
         posed, joints, normals, res, prior = _evaluate(

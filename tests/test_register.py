@@ -298,7 +298,7 @@ def test_registration_bars_on_8_clean_views(tmp_path, name, shape, changes, join
     assert joint_mm < joint_bound
     assert surface_mm < 3.5
     assert reg.mean_overlap < 3.0
-    assert reg.shape.stature == pytest.approx(shape["stature"], abs=0.02)  # 2-3 mm off
+    assert reg.shape.stature == pytest.approx(shape["stature"], abs=0.008)  # 2-3 mm off
 
 
 @pytest.mark.slow

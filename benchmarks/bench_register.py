@@ -98,22 +98,26 @@ def make(root: Path, motion: str, rig: str, frames: int, size) -> Path:
 
 def register_dataset(path: Path, out: Path) -> dict:
     """Register frame 0 of a dataset into ``out`` (a model folder); the figures."""
+    from perfcap.config import section_defaults
     from perfcap.dataset import open_dataset
     from perfcap.evaluate import joint_error, surface_error
     from perfcap.hull import carve_hull, write_hull
     from perfcap.io import read_mesh
+    from perfcap.register import later_frames
     from perfcap.stages import frame_masks, run_register
 
     ds = open_dataset(path)
-    masks = frame_masks(ds, 0)
-    hull = carve_hull(ds.cameras, masks, frame=0)
-    hull_path = out.parent / "hull.ply"
-    write_hull(hull_path, hull)
+    params = section_defaults("register")
+    hulls = {}
+    frames = ds.frames
+    for k in [0, *later_frames(frames, 0, params["shape_frames"], params["shape_stride"])]:
+        hulls[k] = out.parent / "hull" / f"{k}.ply"
+        if not hulls[k].is_file():
+            hulls[k].parent.mkdir(parents=True, exist_ok=True)
+            write_hull(hulls[k], carve_hull(ds.cameras, frame_masks(ds, k), frame=k))
     spec = {"path": str(path), "format": "native"}
-    from perfcap.config import section_defaults
-
     start = time.perf_counter()
-    info = run_register(spec, 0, hull_path, section_defaults("register"), out)
+    info = run_register(spec, 0, hulls.pop(0), params, out, later_hulls=hulls)
     seconds = time.perf_counter() - start
     from perfcap.dataset import read_model
 

@@ -160,6 +160,8 @@ register:
   shape_prior: 4.0e-6
   limits: 1.0e-3
   shape: true
+  shape_frames: 7
+  shape_stride: 3
   refine_iterations: 4
   smoothness: 4.0
   max_overlap: 25.0

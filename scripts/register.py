@@ -7,7 +7,7 @@ from perfcap.stages import run_register
 
 
 def main() -> None:
-    frame, first = snakemake.params.frames
+    frame, first, later = snakemake.params.frames
     run_register(
         snakemake.params.dataset,
         frame,
@@ -17,6 +17,7 @@ def main() -> None:
         figure=snakemake.output.figure,
         first_frame=first if frame != first else None,
         first_hull=snakemake.input.get("first_hull"),
+        later_hulls=dict(zip(later, snakemake.input.later, strict=True)),
     )
 
 

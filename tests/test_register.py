@@ -245,6 +245,45 @@ def test_the_shape_prior_weighs_the_silhouettes_unexplained_spread_per_view():
     assert data_shape_prior({"outside": 1e-3, "uncovered": 0.0}, 4, 4e-6) == 4e-6  # capped
 
 
+def test_the_priors_depend_on_no_pose_unknown_outside_prior_columns():
+    """Forward differences of the twist and limit priors over all 48 unknowns, at random
+    poses with limits violated: the columns the fit skips are zero."""
+    from perfcap.articulated import ArticulatedState, apply_update
+    from perfcap.register.fit import PRIOR_COLUMNS, prior_residuals
+    from perfcap.register.subject import shape_subject
+    from perfcap.rotations import exp_so3
+
+    subject = shape_subject(Shape())
+    options = R.RegisterOptions()
+    rng = np.random.default_rng(5)
+    skipped = np.setdiff1d(np.arange(48), PRIOR_COLUMNS)
+    assert len(skipped) == 21  # root (6), head (3), wrists and ankles (12)
+    largest = np.zeros(48)
+    for _ in range(6):
+        local = exp_so3(rng.normal(0.0, 1.0, (15, 3)))
+        state = ArticulatedState(local, rng.normal(0.0, 0.5, 3))
+        base = prior_residuals(state, np.zeros(0), subject.joints, options, False)
+        assert np.count_nonzero(base) >= 8  # the twists, and limits when violated
+        columns = []
+        for k in range(48):
+            step = np.zeros(48)
+            step[k] = 1e-6
+            moved = apply_update(state, step, subject.joints)
+            columns.append(prior_residuals(moved, np.zeros(0), subject.joints, options, False))
+        jac = (np.array(columns).T - base[:, None]) / 1e-6
+        assert np.abs(jac[:, skipped]).max() < 1e-6
+        largest = np.maximum(largest, np.abs(jac).max(axis=0))
+    assert largest[PRIOR_COLUMNS].min() > 1e-4  # each one counts in some pose
+
+
+def test_later_frames_are_every_stride_th_of_the_dataset_after_the_registered_one():
+    assert R.later_frames(list(range(20)), 0, 7, 3) == [3, 6, 9, 12, 15, 18]
+    assert R.later_frames(list(range(20)), 4, 3, 5) == [9, 14]
+    assert R.later_frames(list(range(8)), 2, 7, 3) == [5]  # as many as the dataset has
+    assert R.later_frames([10, 12, 14, 16, 18], 12, 3, 2) == [16]  # by position, not number
+    assert R.later_frames(list(range(20)), 0, 1, 3) == []  # the registered frame alone
+
+
 def test_a_deep_squat_is_within_the_knee_limit_and_a_knee_bent_forward_is_not():
     """In a squat the torso pitches forward, so in its frame the thigh points forward and
     a little up while the shin hangs down: the knee bends toward the back of the thigh
@@ -356,8 +395,9 @@ def test_too_few_views_and_a_hull_too_small_are_named_errors(tmp_path):
         R.register_frame(cams, masks, *args[:3], "up", *args[4:])
 
 
-def test_no_plausible_fit_is_a_named_error(tmp_path):
-    """A 1.7 m tall, 0.5 m wide box is the size of a person but no pose explains it."""
+def _box_views(frame: int):
+    """Six views of a 1.7 m tall, 0.6 m wide box: the size of a person, and no pose
+    explains it."""
     import trimesh
 
     from perfcap.render import render_silhouette
@@ -367,7 +407,11 @@ def test_no_plausible_fit_is_a_named_error(tmp_path):
     v = np.asarray(box.vertices) + [0, 0, 0.85]
     cams = make_rig("ring", 6, 4.0, [1.0, 2.0], 320, 240, v)
     masks = [render_silhouette(c, v, np.asarray(box.faces)) for c in cams]
-    hull = carve_hull(cams, masks, frame=3)
+    return cams, masks, carve_hull(cams, masks, frame=frame)
+
+
+def test_no_plausible_fit_is_a_named_error(tmp_path):
+    cams, masks, hull = _box_views(3)
     with pytest.raises(InputError, match=r"^register: frame 3: no plausible fit \(mean"):
         R.register_frame(
             cams,
@@ -390,10 +434,17 @@ def test_tracking_from_the_registered_model_is_nearly_as_good_as_from_the_true_o
 
     path = synth(tmp_path / "track", frames=10, shape=MAN, motion="kick", start=25)
     ds = open_dataset(path)
-    masks = frame_masks(ds, 0)
-    write_hull(tmp_path / "hull.ply", carve_hull(ds.cameras, masks, frame=0))
+    params = section_defaults("register")
+    later = R.later_frames(ds.frames, 0, params["shape_frames"], params["shape_stride"])
+    assert later == [3, 6, 9]
+    hulls = {}
+    for k in [0, *later]:
+        hulls[k] = tmp_path / f"hull{k}.ply"
+        write_hull(hulls[k], carve_hull(ds.cameras, frame_masks(ds, k), frame=k))
     model = tmp_path / "registered"
-    run_register({"path": str(path)}, 0, tmp_path / "hull.ply", section_defaults("register"), model)
+    info = run_register({"path": str(path)}, 0, hulls.pop(0), params, model, later_hulls=hulls)
+    # The kick's knee and arms bend over these frames: the shape is fitted to all four.
+    assert info["shape_frames"] == [0, 3, 6, 9]
     truth = ds.groundtruth_joints()[1]
 
     def mean_error(model_dir):
@@ -414,6 +465,37 @@ def test_tracking_from_the_registered_model_is_nearly_as_good_as_from_the_true_o
     body = shaped_body(seq.shape, "track")
     write_model(tmp_path / "true", seq.vertices(0, body), body.faces, seq.joints[0], body.weights)
     registered, true = mean_error(model), mean_error(tmp_path / "true")
+    _a_lost_later_pose_ends_the_chain(ds, info, model)
     print(f"tracked from the registered model {registered:.1f} mm, from the true one {true:.1f} mm")
     assert true < TRUE_TRACK_BOUND_MM
     assert registered < REGISTERED_TRACK_BOUND_MM
+
+
+def _a_lost_later_pose_ends_the_chain(ds, info: dict, model: Path) -> None:
+    """A later frame whose carried pose fits much worse than the registered frame (here a
+    box) ends the frames the shape is fitted to, and the frames after it are not used."""
+    from perfcap.articulated import ArticulatedState
+    from perfcap.register.fit import PoseShapeFit
+    from perfcap.register.subject import shape_subject
+
+    subject = shape_subject(Shape.from_dict(info["shape"]))
+    saved = np.load(model / "subject.npz")
+    state = ArticulatedState(saved["local_rotations"], saved["root_translation"])
+    best = PoseShapeFit(subject, state, *pose(subject, state), 0.0, {}, 0)
+    options = R.RegisterOptions()
+
+    def observation(cams, masks, hull, frame, up="+z"):
+        args = (hull.vertices, hull.faces, hull.normals, up, hull.voxel_size, frame, 0)
+        return R.observe(cams, masks, *args)
+
+    obs0, obs3 = (
+        observation(
+            ds.cameras, frame_masks(ds, k), carve_hull(ds.cameras, frame_masks(ds, k)), k, ds.up
+        )
+        for k in (0, 3)
+    )
+    box = observation(*_box_views(1), 1)
+    fit, frames = R.fit_over_frames(best, obs0, [box, obs3], options, info["mean_overlap_pct"])
+    assert frames == [0] and fit is best
+    _, frames = R.fit_over_frames(best, obs0, [obs3, box], options, info["mean_overlap_pct"])
+    assert frames == [0, 3]

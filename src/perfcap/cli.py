@@ -281,6 +281,7 @@ def cmd_track(args: argparse.Namespace) -> int:
 def cmd_register(args: argparse.Namespace) -> int:
     from perfcap.dataset import frame_name, list_frames
     from perfcap.logs import configure
+    from perfcap.register import later_frames
     from perfcap.stages import run_register
 
     configure()
@@ -300,6 +301,14 @@ def cmd_register(args: argparse.Namespace) -> int:
     first_hull = res / "hull" / f"{frame_name(first)}.ply"
     if frame != first and not first_hull.is_file():
         raise InputError(f"{first_hull}: missing (the model is posed to the first frame)")
+    later = later_frames(frames, frame, params["shape_frames"], params["shape_stride"])
+    later_hulls = {k: res / "hull" / f"{frame_name(k)}.ply" for k in later}
+    for k, path in later_hulls.items():
+        if not path.is_file():
+            raise InputError(
+                f"{path}: missing (frame {k} refines the shape: run `perfcap hull` for it "
+                f"first, or set register.shape_frames=1)"
+            )
     out = Path(args.out) if args.out else res / "model"
     info = run_register(
         _spec(args),
@@ -310,6 +319,7 @@ def cmd_register(args: argparse.Namespace) -> int:
         figure=res / "plots" / "register.png",
         first_frame=first if frame != first else None,
         first_hull=first_hull if frame != first else None,
+        later_hulls=later_hulls,
     )
     print(f"wrote {out} (mean overlap {info['mean_overlap_pct']:.2f}%)")
     return 0

@@ -275,6 +275,7 @@ def run_register(
     figure: PathLike | None = None,
     first_frame: int | None = None,
     first_hull: PathLike | None = None,
+    later_hulls: dict | None = None,
 ) -> dict:
     """Stage ``register``: fit the built-in body to one frame and write a model folder.
 
@@ -301,6 +302,10 @@ def run_register(
         registered subject is then posed (the model is in the first frame's pose).
     first_hull : path-like, optional
         The first frame's hull.
+    later_hulls : dict of int to path-like, optional
+        Hulls of the frames after ``frame`` whose poses refine the shape
+        (:func:`perfcap.register.later_frames`, :func:`perfcap.register.fit_over_frames`).
+        A frame that cannot be observed (too few views see the subject) ends them.
 
     Returns
     -------
@@ -310,10 +315,30 @@ def run_register(
     from perfcap.dataset import write_model
     from perfcap.hull import read_hull
     from perfcap.io import save_npz, write_json
-    from perfcap.register import register_frame, repose
+    from perfcap.register import observe, register_frame, repose
 
     dataset = open_spec(spec)
     options = register_options(params)
+    later = []
+    for k, path in sorted((later_hulls or {}).items()):
+        lh = read_hull(path)
+        try:
+            later.append(
+                observe(
+                    dataset.cameras,
+                    frame_masks(dataset, k),
+                    lh.vertices,
+                    lh.faces,
+                    lh.normals,
+                    dataset.up,
+                    lh.voxel_size,
+                    k,
+                    options.seed,
+                )
+            )
+        except InputError as err:
+            logger.info("register: the shape is fitted to the frames before %d (%s)", k, err)
+            break
     masks = frame_masks(dataset, frame)
     h = read_hull(hull)
     reg = register_frame(
@@ -326,6 +351,7 @@ def run_register(
         h.voxel_size,
         frame,
         options,
+        later,
     )
     registered_at = frame
     if first_frame is not None:
@@ -358,6 +384,7 @@ def run_register(
     info = {
         "frame": int(frame),
         "shape_frame": int(registered_at),
+        "shape_frames": [int(k) for k in reg.shape_frames],
         "shape": reg.shape.to_dict() if reg.shape is not None else None,
         "overlap_pct": reg.overlap,
         "mean_overlap_pct": reg.mean_overlap,

@@ -10,6 +10,7 @@ from snakemake.exceptions import WorkflowError
 from perfcap.config import SCHEMA_PATH, stage_params, validate_config
 from perfcap.dataset import calibration_files, frame_name, list_frames, silhouette_files
 from perfcap.errors import InputError
+from perfcap.register import later_frames
 from perfcap.stages import report_frames
 from perfcap.video import VideoLayout, recording_files
 
@@ -263,21 +264,34 @@ def registered_frame(ds):
     return frame
 
 
+def shape_frames(ds):
+    """The frames after the registered one whose poses refine the shape
+    (`register.shape_frames`, `register.shape_stride`)."""
+    p = stage_params(config, ds, "register", CONFIG_SCHEMA)
+    return later_frames(
+        dataset_frames(ds), registered_frame(ds), p["shape_frames"], p["shape_stride"]
+    )
+
+
 def register_inputs(wildcards):
-    """The registered frame's hull (and the first frame's, which the model is posed to)."""
+    """The registered frame's hull, the later ones that refine the shape, and the first
+    frame's (which the model is posed to)."""
     ds = wildcards.ds
     frame, first = registered_frame(ds), dataset_frames(ds)[0]
-    inputs = {"hull": hull_files(ds, [frame])[0]}
+    later = shape_frames(ds)
+    inputs = {"hull": hull_files(ds, [frame])[0], "later": hull_files(ds, later)}
     if frame != first:
         inputs["first_hull"] = hull_files(ds, [first])[0]
-    inputs["dataset"] = recorded_files(ds, sorted({frame, first}))
-    inputs.update(checks(wildcards, sorted({frame, first})))
+    read = sorted({frame, first, *later})
+    inputs["dataset"] = recorded_files(ds, read)
+    inputs.update(checks(wildcards, read))
     return inputs
 
 
 def register_frames(wildcards):
-    """``[registered frame, first frame]`` as integers, for the register script."""
-    return [registered_frame(wildcards.ds), dataset_frames(wildcards.ds)[0]]
+    """``[registered frame, first frame, [later frames]]``, for the register script."""
+    ds = wildcards.ds
+    return [registered_frame(ds), dataset_frames(ds)[0], shape_frames(ds)]
 
 
 def model_inputs(wildcards):

@@ -2,7 +2,7 @@
 
 A recording comes with calibration and silhouettes only; tracking needs a rigged model
 registered to the first frame. This module makes one from the shape space of
-:mod:`perfcap.shape`, with no keypoints and no user input, in four steps:
+:mod:`perfcap.shape`, with no keypoints and no user input, in five steps:
 
 1. **Initialisation** (:func:`observe`). The up axis comes from the dataset; the floor,
    the height and the horizontal centre of the subject from the visual hull; a first
@@ -27,7 +27,13 @@ registered to the first frame. This module makes one from the shape space of
    (the second half), only holds vertices from leaving it; priors keep the limbs
    untwisted and the shape near MakeHuman's average, weighed by what the silhouettes
    leave unexplained (:func:`perfcap.register.fit.data_shape_prior`).
-4. **Free-form refinement** (:func:`perfcap.refinement.refine_surface`): a smooth
+4. **Shape over frames** (:func:`fit_over_frames`): one frame leaves a joint inside a
+   straight limb to the shape prior, so the pose is carried over later frames (every
+   ``shape_stride``-th, ``shape_frames`` in all, each fitted from the last with the
+   shape fixed) and then one shape and all the poses are fitted jointly
+   (:func:`perfcap.register.fit.fit_shape_frames`). The caller observes those frames
+   (:func:`observe`); without them the registered frame's shape stays.
+5. **Free-form refinement** (:func:`perfcap.refinement.refine_surface`): a smooth
    displacement of every vertex toward the same two-sided silhouette residuals
    (Laplacian smoothness, sparse least squares), so that loose clothes, a skirt or hair
    become the subject's shape. The skinning weights stay those of the body.
@@ -45,7 +51,7 @@ too small or too large for a person, no pose explaining the silhouettes).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -53,7 +59,12 @@ from perfcap.articulated import ArticulatedState
 from perfcap.cameras import Camera
 from perfcap.errors import InputError
 from perfcap.refinement import refine_surface
-from perfcap.register.fit import PoseShapeFit, fit_pose_shape, limit_violations
+from perfcap.register.fit import (
+    PoseShapeFit,
+    fit_pose_shape,
+    fit_shape_frames,
+    limit_violations,
+)
 from perfcap.register.search import (
     Hypothesis,
     bone_radii,
@@ -84,6 +95,8 @@ __all__ = [
     "Registration",
     "Subject",
     "canonical_subject",
+    "fit_over_frames",
+    "later_frames",
     "moved_onto",
     "observe",
     "register_frame",
@@ -141,6 +154,12 @@ class RegisterOptions:
         violation squared.
     shape : bool
         Fit the shape (False: keep the subject's, pose only).
+    shape_frames : int
+        Frames whose poses and the one shape are fitted jointly, the registered frame
+        and those after it (1: the registered frame alone); see :func:`fit_over_frames`.
+    shape_stride : int
+        Frames between two of them; the pose is carried from one to the next, so the
+        motion between them must stay small.
     refine_iterations : int
         Free-form refinement passes (0: none).
     smoothness : float
@@ -167,6 +186,8 @@ class RegisterOptions:
     shape_prior: float = 4e-6
     limits: float = 1e-3
     shape: bool = True
+    shape_frames: int = 7
+    shape_stride: int = 3
     refine_iterations: int = 4
     smoothness: float = 4.0
     max_overlap: float = 25.0
@@ -202,6 +223,8 @@ class Registration:
         Heading, pitch, search score and fitted overlap of every pose fitted.
     seconds : dict
         Wall time per step.
+    shape_frames : list of int
+        The frames the shape was fitted to (:func:`fit_over_frames`).
     """
 
     frame: int
@@ -217,6 +240,7 @@ class Registration:
     score: float
     candidates: list
     seconds: dict
+    shape_frames: list = field(default_factory=list)
 
     @property
     def mean_overlap(self) -> float:
@@ -293,6 +317,7 @@ def register_frame(
     voxel_size: float,
     frame: int,
     options: RegisterOptions | None = None,
+    later: list[Observation] = (),
 ) -> Registration:
     """Register the built-in body to one frame (module docstring).
 
@@ -307,6 +332,9 @@ def register_frame(
     voxel_size : float, metres
     frame : int
     options : RegisterOptions, optional
+    later : list of Observation, optional
+        Later frames (:func:`observe`, every ``options.shape_stride``-th), whose poses
+        refine the shape with the registered frame's (:func:`fit_over_frames`).
 
     Returns
     -------
@@ -375,6 +403,11 @@ def register_frame(
         )
     seconds["fit"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    frames_used = [frame]
+    if later and options.shape and options.shape_frames > 1:
+        best, frames_used = fit_over_frames(best, obs, list(later), options, best_overlap)
+    seconds["frames"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     vertices = best.vertices
     if options.refine_iterations > 0:
         vertices = refine_surface(
@@ -403,7 +436,80 @@ def register_frame(
         score=best_h.score,
         candidates=candidates,
         seconds=seconds,
+        shape_frames=frames_used,
     )
+
+
+#: A later frame whose carried pose fits this much worse than the registered frame
+#: (mean overlap error, times and percentage points) ends the chain of
+#: :func:`fit_over_frames`: its pose is lost and would bend the shape.
+CHAIN_OVERLAP = (2.0, 2.0)
+
+
+#: Gauss-Newton iterations of the joint shape fit over the frames.
+FRAME_ITERATIONS = 6
+
+
+def later_frames(frames: list[int], frame: int, count: int, stride: int) -> list[int]:
+    """The frames after ``frame`` whose poses refine the shape: every ``stride``-th of
+    the dataset's ``frames`` (sorted), ``count - 1`` of them at most."""
+    index = frames.index(frame)
+    return list(frames[index + stride : index + stride * count : stride][: max(count - 1, 0)])
+
+
+def fit_over_frames(
+    best: PoseShapeFit,
+    obs: Observation,
+    later: list[Observation],
+    options: RegisterOptions,
+    overlap: float,
+) -> tuple[PoseShapeFit, list[int]]:
+    """Refine the shape over the registered frame and later ones.
+
+    One frame leaves a joint inside a straight limb undetermined: the silhouettes of a
+    straight leg are the same for a knee a little higher or lower, and the shape prior
+    decides. Later frames, where the limbs bend, pin it. The registered pose is carried
+    from frame to frame (each pose fitted from the last, the shape fixed) until one fits
+    much worse than the registered frame (:data:`CHAIN_OVERLAP`); then one shape and all
+    the poses are fitted jointly (:func:`perfcap.register.fit.fit_shape_frames`).
+
+    Parameters
+    ----------
+    best : PoseShapeFit
+        The registered frame's fit (a shape-space subject).
+    obs : Observation
+        The registered frame.
+    later : list of Observation
+        Later frames, in order.
+    options : RegisterOptions
+    overlap : float, percent
+        The registered frame's mean overlap error.
+
+    Returns
+    -------
+    fit : PoseShapeFit
+        The registered frame's fit with the refined shape.
+    frames : list of int
+        The frames the shape was fitted to.
+    """
+    states, observations = [best.state], [obs]
+    joints = best.joints
+    bound = max(CHAIN_OVERLAP[0] * overlap, overlap + CHAIN_OVERLAP[1])
+    for o in later:
+        fit = fit_pose_shape(best.subject, moved_onto(best.subject, joints, o), o, options, False)
+        if _mean_overlap(o, fit) > bound:
+            break
+        states.append(fit.state)
+        observations.append(o)
+        joints = fit.joints
+    if len(states) == 1:
+        return best, [obs.frame]
+    subject, states, terms = fit_shape_frames(
+        best.subject, states, observations, options, FRAME_ITERATIONS
+    )
+    posed, joints = pose(subject, states[0])
+    refined = PoseShapeFit(subject, states[0], posed, joints, best.energy, terms, best.iterations)
+    return refined, [o.frame for o in observations]
 
 
 def register_pose(

@@ -32,7 +32,7 @@ from perfcap.register.subject import (
 from perfcap.rotations import log_so3
 from perfcap.shape import PARAMETER_RANGES, SEGMENTS, Shape
 from perfcap.silhouette import contour_terms
-from perfcap.skeleton import PART_JOINTS
+from perfcap.skeleton import PARENTS, PART_JOINTS
 
 if TYPE_CHECKING:
     from perfcap.register import RegisterOptions
@@ -397,23 +397,15 @@ def fit_pose_shape(
         r = sw * res.offset
         Jp = residual_rows(subject, state, joints, res) * sw[:, None]
         blocks = [Jp]
-        # Shape columns by forward differences of the posed vertices.
-        shape_cols = []
         release_shape = fit_shape and it >= options.iterations // 4
         if fit_shape:
-            for k, name in enumerate(SHAPE_FIT):
-                h = SHAPE_STEP.get(name, 1e-2)
-                b2 = beta.copy()
-                b2[k] += h
-                trial = shape_subject(vector_shape(b2, subject.shape))
-                moved, _ = pose(trial, state)
-                dx = (moved[res.vertex] - posed[res.vertex]) / h
-                shape_cols.append(np.einsum("ij,ij->i", dx, res.direction) * sw)
-            blocks.append(np.column_stack(shape_cols))
+            trials = shape_trials(subject, beta)
+            blocks.append(shape_columns(trials, state, posed, res) * sw[:, None])
         Jr = np.hstack(blocks)
         # Prior Jacobian by forward differences (cheap: a few small rotations).
         prior_fn = _prior_function(subject, beta, options, fit_shape, state)
-        Jpr = _numeric_jacobian(prior_fn, np.zeros(n), prior)
+        columns = np.concatenate([PRIOR_COLUMNS, np.arange(n_pose, n)])
+        Jpr = _numeric_jacobian(prior_fn, np.zeros(n), prior, columns)
         H = Jr.T @ Jr + Jpr.T @ Jpr
         g = Jr.T @ r + Jpr.T @ prior
         free = np.arange(n)
@@ -457,6 +449,159 @@ def fit_pose_shape(
     return PoseShapeFit(subject, state, posed, joints, energy, energy_terms, iterations)
 
 
+def shape_trials(subject: Subject, beta: np.ndarray) -> list[tuple[float, Subject]]:
+    """The subject with each fitted shape parameter moved by its finite-difference
+    step (:data:`SHAPE_STEP`): ``(step, subject)`` in :data:`SHAPE_FIT` order."""
+    out = []
+    for k, name in enumerate(SHAPE_FIT):
+        h = SHAPE_STEP.get(name, 1e-2)
+        b2 = beta.copy()
+        b2[k] += h
+        out.append((h, shape_subject(vector_shape(b2, subject.shape))))
+    return out
+
+
+def shape_columns(
+    trials: list[tuple[float, Subject]],
+    state: ArticulatedState,
+    posed: np.ndarray,
+    res: Residuals,
+) -> np.ndarray:
+    """Jacobian columns of the residuals w.r.t. the shape, ``(m, len(SHAPE_FIT))``, by
+    forward differences of the posed vertices along each residual's direction."""
+    cols = []
+    for h, trial in trials:
+        moved, _ = pose(trial, state)
+        dx = (moved[res.vertex] - posed[res.vertex]) / h
+        cols.append(np.einsum("ij,ij->i", dx, res.direction))
+    return np.column_stack(cols)
+
+
+def fit_shape_frames(
+    subject: Subject,
+    states: list[ArticulatedState],
+    observations: list[Observation],
+    options: RegisterOptions,
+    iterations: int,
+) -> tuple[Subject, list[ArticulatedState], dict]:
+    """Refine one shape and every frame's pose jointly over several frames.
+
+    One frame leaves joints inside straight limbs undetermined (a knee can slide along a
+    straight leg); frames where the limbs bend pin them. The terms are those of the
+    second half of :func:`fit_pose_shape` (silhouettes, the hull outside only at a
+    tenth of its weight, floor, priors), summed over the frames; the shape prior
+    weighs the frames' unexplained silhouette energy over all their views
+    (:func:`data_shape_prior`), capped at ``options.shape_prior``.
+
+    Parameters
+    ----------
+    subject : Subject
+        The shape-space subject (``shape`` set) fitted to the first frame.
+    states : list of ArticulatedState
+        A pose per frame, fitted to it with ``subject``.
+    observations : list of Observation
+        The frames, in the order of ``states``.
+    options : RegisterOptions
+    iterations : int
+        Gauss-Newton iterations.
+
+    Returns
+    -------
+    subject : Subject
+    states : list of ArticulatedState
+    terms : dict
+        Energies of the last evaluation, summed over the frames.
+    """
+    k = len(states)
+    n_pose = N_UNKNOWNS
+    n_shape = len(SHAPE_FIT)
+    n = k * n_pose + n_shape
+    beta = shape_vector(subject.shape)
+    gate = 10.0 * subject.mean_edge
+    lam_hull = 0.1 * options.lambda_hull
+    views = sum(len(o.fields) for o in observations)
+    mu = 1e-3
+    terms: dict = {}
+    states = list(states)
+
+    def evaluate(subj, sts, b, opts):
+        out = []
+        for state, obs in zip(sts, observations, strict=True):
+            out.append(_evaluate(subj, state, obs, opts, lam_hull, gate, False, b, True))
+        return out
+
+    for _ in range(iterations):
+        evals = evaluate(subject, states, beta, options)
+        terms = {}
+        for e in evals:
+            for name, value in e[3].terms.items():
+                terms[name] = terms.get(name, 0.0) + value
+        weight = data_shape_prior(terms, views, options.shape_prior)
+        opts = replace(options, shape_prior=weight)
+        shape_prior = _shape_prior(beta, opts)
+        energy = sum(e[3].energy() + float(e[4] @ e[4]) for e in evals) + float(
+            shape_prior @ shape_prior
+        )
+        trials = shape_trials(subject, beta)
+        H = np.zeros((n, n))
+        g = np.zeros(n)
+        anchors = []
+        for f, (state, (posed, joints, _, res, prior)) in enumerate(
+            zip(states, evals, strict=True)
+        ):
+            sw = np.sqrt(res.weight)
+            r = sw * res.offset
+            Jp = residual_rows(subject, state, joints, res) * sw[:, None]
+            Js = shape_columns(trials, state, posed, res) * sw[:, None]
+            prior_fn = _prior_function(subject, beta, opts, False, state)
+            Jpr = _numeric_jacobian(prior_fn, np.zeros(n_pose), prior, PRIOR_COLUMNS)
+            p = slice(f * n_pose, (f + 1) * n_pose)
+            s = slice(k * n_pose, n)
+            H[p, p] += Jp.T @ Jp + Jpr.T @ Jpr
+            H[p, s] += Jp.T @ Js
+            H[s, p] += Js.T @ Jp
+            H[s, s] += Js.T @ Js
+            g[p] += Jp.T @ r + Jpr.T @ prior
+            g[s] += Js.T @ r
+            anchors.append(posed[res.vertex])
+        sigma = np.array([SHAPE_SIGMA[name] for name in SHAPE_FIT])
+        H[s, s] += np.diag(weight / sigma**2)
+        g[s] += np.sqrt(weight) * shape_prior / sigma
+        D = np.diag(H) + 1e-9 * max(float(np.mean(np.diag(H))), 1e-30)
+        accepted = False
+        for _ in range(8):
+            step = np.linalg.solve(H + mu * np.diag(D), -g)
+            new_beta = beta + step[k * n_pose :]
+            new_subject = shape_subject(vector_shape(new_beta, subject.shape))
+            new_beta = shape_vector(new_subject.shape)
+            new_states = [
+                apply_update(st, step[f * n_pose : (f + 1) * n_pose], subject.joints)
+                for f, st in enumerate(states)
+            ]
+            e_new = float(np.sum(_shape_prior(new_beta, opts) ** 2))
+            for st, (_, _, _, res, _), anchor in zip(new_states, evals, anchors, strict=True):
+                moved, _ = pose(new_subject, st)
+                rr = res.offset + np.einsum("ij,ij->i", moved[res.vertex] - anchor, res.direction)
+                pr = prior_residuals(st, new_beta, new_subject.joints, opts, False)
+                e_new += float(np.sum(res.weight * rr**2) + pr @ pr)
+            if np.isfinite(e_new) and e_new <= energy:
+                accepted = True
+                break
+            mu *= 10.0
+        if not accepted:
+            break
+        mu = max(mu / 3.0, 1e-9)
+        subject, states, beta = new_subject, new_states, new_beta
+    return subject, states, terms
+
+
+def _shape_prior(beta: np.ndarray, options) -> np.ndarray:
+    """The shape prior's residuals ``sqrt(w) (beta - mean) / sigma``."""
+    mean = np.array([_SHAPE_MEAN[n] for n in SHAPE_FIT])
+    sigma = np.array([SHAPE_SIGMA[n] for n in SHAPE_FIT])
+    return np.sqrt(options.shape_prior) * (beta - mean) / sigma
+
+
 def _prior_function(subject, beta, options, fit_shape, state):
     """The prior residuals as a function of a step vector (for its Jacobian)."""
     n_pose = N_UNKNOWNS
@@ -469,10 +614,36 @@ def _prior_function(subject, beta, options, fit_shape, state):
     return f
 
 
-def _numeric_jacobian(f, x0: np.ndarray, f0: np.ndarray, h: float = 1e-6) -> np.ndarray:
-    """Forward-difference Jacobian of a vector function."""
-    out = np.empty((len(f0), len(x0)))
-    for k in range(len(x0)):
+def prior_columns() -> np.ndarray:
+    """The pose unknowns the twist and limit priors depend on, indices into the 48.
+
+    A limb's twist is its joint's local rotation, which only that joint's update
+    changes (updates are left-multiplied global rotations, :func:`apply_update`); its
+    limits are bone directions in the pelvis's frame, which the updates of the limb's
+    upper and middle joints and of their ancestors below the pelvis change. The root's
+    translation and rotation move the whole body and leave both alone, as do the end
+    joints (wrists, ankles) and the head.
+    """
+    joints = set()
+    for upper, middle, _ in LIMBS:
+        for j in (J[upper], J[middle]):
+            while j > 0:
+                joints.add(j)
+                j = int(PARENTS[j])
+    return np.array([3 + 3 * j + a for j in sorted(joints) for a in range(3)], dtype=np.int64)
+
+
+PRIOR_COLUMNS = prior_columns()
+"""The pose unknowns of :func:`prior_columns`; the prior Jacobian's other pose columns
+are zero, so its forward differences skip them."""
+
+
+def _numeric_jacobian(
+    f, x0: np.ndarray, f0: np.ndarray, columns: np.ndarray, h: float = 1e-6
+) -> np.ndarray:
+    """Forward-difference Jacobian of a vector function in ``columns`` (others zero)."""
+    out = np.zeros((len(f0), len(x0)))
+    for k in columns:
         x = x0.copy()
         x[k] += h
         out[:, k] = (f(x) - f0) / h

@@ -169,6 +169,8 @@ $defs:
       shape_prior: {type: number, minimum: 0}
       limits: {type: number, minimum: 0}
       shape: {type: boolean}
+      shape_frames: {type: integer, minimum: 1}
+      shape_stride: {type: integer, minimum: 1}
       refine_iterations: {type: integer, minimum: 0}
       smoothness: {type: number, minimum: 0}
       max_overlap: {type: number, exclusiveMinimum: 0}
@@ -390,6 +392,8 @@ properties:
       shape_prior: 4.0e-6
       limits: 1.0e-3
       shape: true
+      shape_frames: 7
+      shape_stride: 3
       refine_iterations: 4
       smoothness: 4.0
       max_overlap: 25.0

@@ -64,6 +64,22 @@ def test_missing_previous_fit_is_one_line(chain: Path, capsys):
     assert err.startswith("perfcap: error: ") and err.endswith("hull/000002.ply: file not found")
 
 
+def test_register_names_a_missing_hull_of_a_frame_refining_the_shape(chain: Path, capsys):
+    cwd = os.getcwd()
+    os.chdir(chain.parents[1])
+    try:
+        assert main(["hull", "ds", "--frame", "0", "--set", "voxel_size=0.015"]) == 0
+        capsys.readouterr()
+        assert main(["register", "ds", "--frame", "1", "--set", "shape_stride=1"]) == 2
+    finally:
+        os.chdir(cwd)
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        "perfcap: error: results/ds/hull/000002.ply: missing (frame 2 refines the shape: "
+        "run `perfcap hull` for it first, or set register.shape_frames=1)"
+    )
+
+
 def test_bad_parameter_is_named(capsys):
     assert main(["hull", "nowhere", "--frame", "1", "--set", "voxel_size=-1"]) == 2
     err = capsys.readouterr().err.strip()

@@ -378,6 +378,7 @@ def test_a_dataset_without_model_is_registered_and_a_held_out_view_scored(tmp_pa
         assert (res / "model" / name).is_file(), name
     info = json.loads((res / "model" / "register.json").read_text())
     assert "cam03" not in info["overlap_pct"] and len(info["overlap_pct"]) == 7
+    assert info["shape_frames"] == [0, 3]  # register.shape_stride 3: frame 3's hull was read
     assert info["shape"]["stature"] == pytest.approx(1.56, abs=0.06)
     assert (res / "plots" / "register.png").stat().st_size > 10_000
     assert (res / "benchmarks" / "register.tsv").is_file()

@@ -385,9 +385,10 @@ def test_a_dataset_without_model_is_registered_and_a_held_out_view_scored(tmp_pa
     assert "cam03" not in read_hull(res / "hull" / "000001.ply").views_used
     summary = json.loads((res / "eval" / "summary.json").read_text())
     metrics = summary["metrics"]
-    # Measured: joint 2.2 mm (5-7 mm before the registration's late hull term and its
-    # shape prior from the silhouettes' residuals), surface 1.2 mm, fitted overlap 1.4 %,
-    # cam03 1.9 % (the registration and tracking never saw it).
+    # Measured: joint 2.5 mm (2.2 mm with the shape of frame 0 alone; 5-7 mm before the
+    # registration's late hull term and its shape prior from the silhouettes' residuals),
+    # surface 1.2 mm, fitted overlap 1.4 %, cam03 2.1 % (the registration and tracking
+    # never saw it).
     assert metrics["joint_mm"]["mean"] < 6.0
     assert metrics["surface_mm"]["mean"] < 3.5
     assert metrics["overlap_pct"]["mean"] < 3.0
@@ -423,9 +424,10 @@ def test_the_real_crane_tracks_from_calibration_and_silhouettes_alone(tmp_path: 
     assert summary["frames"] == 20
     assert set(summary["status"]) <= {"reference", "ok", "retried", "reregistered"}
     metrics = summary["metrics"]
-    # Measured (benchmarks/bench_register.py): the seven fitted views 2.84 %, Camera1
-    # 6.70 % (7.61 % before the registration's late hull term held only vertices outside
-    # the hull, 8.52 % before each tracked surface was refined toward the silhouettes).
+    # Measured (benchmarks/bench_register.py): the seven fitted views 2.82 %, Camera1
+    # 6.60 % (6.70 % with the shape of frame 0 alone, 7.61 % before the registration's
+    # late hull term held only vertices outside the hull, 8.52 % before each tracked
+    # surface was refined toward the silhouettes).
     # The issue's bars: < 4 % fitted (all 8 views fitted: 2.89 %), Camera1 < 8 %. The
     # run is deterministic (seeded, single-threaded solves), so the bar itself is the
     # bound.

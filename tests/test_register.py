@@ -324,14 +324,13 @@ def test_unpose_inverts_the_skinning():
     [
         # A 1.56 m woman mid-jump, arms above her head (measured 3.6 mm).
         ("jacks", WOMAN, {"motion": "jumping_jacks", "start": 20}, 8.0),
-        # A 1.93 m man on one leg, the other knee up (measured 3.2 mm; the elbows of his
-        # straight arms 9 mm off).
+        # A 1.93 m man on one leg, the other knee up (measured 2.8 mm).
         ("kick", MAN, {"motion": "kick", "start": 25}, 8.0),
     ],
 )
 def test_registration_bars_on_8_clean_views(tmp_path, name, shape, changes, joint_bound):
     reg, joint_mm, surface_mm = register(synth(tmp_path / name, shape=shape, **changes))
-    # Measured: surface 1.02 / 1.25 mm, overlap 1.35 / 1.18 %; the bars are 30 mm,
+    # Measured: surface 1.02 / 1.28 mm, overlap 1.35 / 1.14 %; the bars are 30 mm,
     # 10 mm and 3 %.
     assert joint_mm < joint_bound
     assert surface_mm < 3.5

@@ -266,9 +266,7 @@ def prior_residuals(
         np.sqrt(options.limits) * limit_violations(state, subject_joints),
     ]
     if fit_shape:
-        mean = np.array([_SHAPE_MEAN[n] for n in SHAPE_FIT])
-        sigma = np.array([SHAPE_SIGMA[n] for n in SHAPE_FIT])
-        parts.append(np.sqrt(options.shape_prior) * (beta - mean) / sigma)
+        parts.append(_shape_prior(beta, options))
     return np.concatenate(parts)
 
 
@@ -523,15 +521,13 @@ def fit_shape_frames(
     mu = 1e-3
     terms: dict = {}
     states = list(states)
-
-    def evaluate(subj, sts, b, opts):
-        out = []
-        for state, obs in zip(sts, observations, strict=True):
-            out.append(_evaluate(subj, state, obs, opts, lam_hull, gate, False, b, True))
-        return out
-
+    p_shape = slice(k * n_pose, n)
+    sigma = np.array([SHAPE_SIGMA[name] for name in SHAPE_FIT])
     for _ in range(iterations):
-        evals = evaluate(subject, states, beta, options)
+        evals = [
+            _evaluate(subject, state, obs, options, lam_hull, gate, False, beta, True)
+            for state, obs in zip(states, observations, strict=True)
+        ]
         terms = {}
         for e in evals:
             for name, value in e[3].terms.items():
@@ -556,7 +552,7 @@ def fit_shape_frames(
             prior_fn = _prior_function(subject, beta, opts, False, state)
             Jpr = _numeric_jacobian(prior_fn, np.zeros(n_pose), prior, PRIOR_COLUMNS)
             p = slice(f * n_pose, (f + 1) * n_pose)
-            s = slice(k * n_pose, n)
+            s = p_shape
             H[p, p] += Jp.T @ Jp + Jpr.T @ Jpr
             H[p, s] += Jp.T @ Js
             H[s, p] += Js.T @ Jp
@@ -564,14 +560,14 @@ def fit_shape_frames(
             g[p] += Jp.T @ r + Jpr.T @ prior
             g[s] += Js.T @ r
             anchors.append(posed[res.vertex])
-        sigma = np.array([SHAPE_SIGMA[name] for name in SHAPE_FIT])
-        H[s, s] += np.diag(weight / sigma**2)
-        g[s] += np.sqrt(weight) * shape_prior / sigma
+        # The shape prior is linear in beta: its Jacobian is diag(sqrt(w) / sigma).
+        H[p_shape, p_shape] += np.diag(weight / sigma**2)
+        g[p_shape] += np.sqrt(weight) * shape_prior / sigma
         D = np.diag(H) + 1e-9 * max(float(np.mean(np.diag(H))), 1e-30)
         accepted = False
         for _ in range(8):
             step = np.linalg.solve(H + mu * np.diag(D), -g)
-            new_beta = beta + step[k * n_pose :]
+            new_beta = beta + step[p_shape]
             new_subject = shape_subject(vector_shape(new_beta, subject.shape))
             new_beta = shape_vector(new_subject.shape)
             new_states = [

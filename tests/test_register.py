@@ -3,6 +3,7 @@ frames that break the tracker's own assumptions, and the one-line errors."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -497,3 +498,31 @@ def _a_lost_later_pose_ends_the_chain(ds, info: dict, model: Path) -> None:
     assert frames == [0] and fit is best
     _, frames = R.fit_over_frames(best, obs0, [obs3, box], options, info["mean_overlap_pct"])
     assert frames == [0, 3]
+
+
+def test_a_later_frame_too_few_views_see_ends_the_frames_refining_the_shape(tmp_path, caplog):
+    """Frame 2's subject is blanked out of all views but two: frames 0-1 are observed,
+    frames 2-3 are not used, and a log line names frame 2; a corrupt hull is an error
+    naming its file."""
+    import logging
+
+    from perfcap.dataset import write_silhouette
+    from perfcap.hull import write_hull
+    from perfcap.stages import later_observations
+
+    path = synth(tmp_path / "ds", frames=4, cameras=4)
+    ds = open_dataset(path)
+    hulls = {}
+    for k in range(4):
+        hulls[k] = tmp_path / f"hull{k}.ply"
+        write_hull(hulls[k], carve_hull(ds.cameras, frame_masks(ds, k), frame=k))
+    for cam in ds.cameras[2:]:
+        write_silhouette(path / "silhouettes" / cam.name / "000002.png", np.zeros((480, 640)))
+    with caplog.at_level(logging.INFO, logger="perfcap"):
+        observed = later_observations(open_dataset(path), hulls, 0)
+    assert [o.frame for o in observed] == [0, 1]
+    assert "the shape is fitted to the frames before 2" in caplog.text
+    assert "only 2 views see the subject" in caplog.text
+    hulls[1].write_bytes(b"not a ply")
+    with pytest.raises(InputError, match=rf"^{re.escape(str(hulls[1]))}"):
+        later_observations(open_dataset(path), hulls, 0)

@@ -266,6 +266,52 @@ def register_options(params: dict):
     return RegisterOptions(**values)
 
 
+def later_observations(dataset: Dataset, hulls: dict, seed: int) -> list:
+    """The later frames whose poses refine the registered shape, observed
+    (:func:`perfcap.register.observe`), in frame order.
+
+    Parameters
+    ----------
+    dataset : Dataset
+    hulls : dict of int to path-like
+        Each later frame's hull.
+    seed : int
+        Seed of the hull subsample.
+
+    Returns
+    -------
+    list of Observation
+        Up to the first frame that cannot be observed (fewer than 3 views see the
+        subject, a hull too small for a person): the frames after it are not used, and a
+        log line says so. A missing or corrupt hull is an error naming the file.
+    """
+    from perfcap.hull import read_hull
+    from perfcap.register import observe
+
+    out = []
+    for k, path in sorted(hulls.items()):
+        h = read_hull(path)
+        masks = frame_masks(dataset, k)
+        try:
+            out.append(
+                observe(
+                    dataset.cameras,
+                    masks,
+                    h.vertices,
+                    h.faces,
+                    h.normals,
+                    dataset.up,
+                    h.voxel_size,
+                    k,
+                    seed,
+                )
+            )
+        except InputError as err:
+            logger.info("register: the shape is fitted to the frames before %d (%s)", k, err)
+            break
+    return out
+
+
 def run_register(
     spec: dict,
     frame: int,
@@ -315,30 +361,11 @@ def run_register(
     from perfcap.dataset import write_model
     from perfcap.hull import read_hull
     from perfcap.io import save_npz, write_json
-    from perfcap.register import observe, register_frame, repose
+    from perfcap.register import register_frame, repose
 
     dataset = open_spec(spec)
     options = register_options(params)
-    later = []
-    for k, path in sorted((later_hulls or {}).items()):
-        lh = read_hull(path)
-        try:
-            later.append(
-                observe(
-                    dataset.cameras,
-                    frame_masks(dataset, k),
-                    lh.vertices,
-                    lh.faces,
-                    lh.normals,
-                    dataset.up,
-                    lh.voxel_size,
-                    k,
-                    options.seed,
-                )
-            )
-        except InputError as err:
-            logger.info("register: the shape is fitted to the frames before %d (%s)", k, err)
-            break
+    later = later_observations(dataset, later_hulls or {}, options.seed) if options.shape else []
     masks = frame_masks(dataset, frame)
     h = read_hull(hull)
     reg = register_frame(

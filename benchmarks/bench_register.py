@@ -4,16 +4,19 @@ registered model against the true one, and the real crane through the workflow.
 Usage::
 
     python benchmarks/bench_register.py [--workdir DIR] [--frames 30] [--size 640x480]
-        [--motions walk,jumping_jacks,...] [--no-track] [--no-crane] [--crane PATH]
+        [--motions walk,jumping_jacks,...] [--bodies 2] [--no-track] [--no-crane]
+        [--crane PATH]
 
 Tables:
 
-1. One row per (motion, rig): a built-in body with shape parameters drawn away from the
-   three builds (seeded per motion: gender, muscle, weight, stature 1.5-2.0 m, length
-   scales 0.92-1.08), its first frame taken mid-clip, on 8 clean ring views and on 4
+1. One row per (motion, rig, body): ``--bodies`` built-in bodies with shape parameters
+   drawn away from the three builds (seeded per motion and body: gender, muscle, weight,
+   stature 1.5-2.0 m, length scales 0.92-1.08; body 0 is the one earlier notes quote),
+   each with its first frame taken mid-clip, on 8 clean ring views and on 4
    noisy HumanEva-like views (3 blobs r<=10 px and 3 holes r<=6 px per view). Frame-0
    joint error (mm, 14 joints), surface error (mm, fitted vertices to the true surface),
-   mean silhouette overlap error (%), stature (fitted / true) and seconds.
+   mean silhouette overlap error (%), stature (fitted / true) and seconds; per rig, the
+   mean, the worst and how many rows are under the issue's 30 mm.
 2. The same sequences tracked for ``--frames`` frames from the registered model and from
    the true model (``perfcap.pipeline.track_sequence``): mean joint error over the
    tracked frames and their ratio (bar: 1.5).
@@ -54,9 +57,10 @@ MOTIONS = {
 RIGS = {"8 clean": (8, False), "4 noisy": (4, True)}
 
 
-def shape_for(motion: str) -> dict:
-    """Shape parameters away from the three builds, seeded by the motion's name."""
-    rng = np.random.default_rng([sum(map(ord, motion)), 12])
+def shape_for(motion: str, body: int = 0) -> dict:
+    """Shape parameters away from the three builds, seeded by the motion's name and the
+    body's number."""
+    rng = np.random.default_rng([sum(map(ord, motion)), 12 + body])
     shape = {
         "gender": float(rng.uniform(0.0, 1.0)),
         "muscle": float(rng.uniform(0.2, 0.8)),
@@ -68,13 +72,16 @@ def shape_for(motion: str) -> dict:
     return shape
 
 
-def make(root: Path, motion: str, rig: str, frames: int, size) -> Path:
-    """The cached synthetic dataset of a (motion, rig), with its true model."""
+def make(root: Path, motion: str, rig: str, frames: int, size, body: int = 0) -> Path:
+    """The cached synthetic dataset of a (motion, rig, body), with its true model."""
     from perfcap.config import section_defaults
     from perfcap.synth import write_synthetic_dataset
 
     views, noisy = RIGS[rig]
-    out = root / f"{motion}_{views}v{'_noisy' if noisy else ''}_{size[0]}x{size[1]}_{frames}f"
+    suffix = f"_body{body}" if body else ""
+    out = root / (
+        f"{motion}_{views}v{'_noisy' if noisy else ''}_{size[0]}x{size[1]}_{frames}f{suffix}"
+    )
     if (out / "dataset.json").exists():
         return out
     p = section_defaults("synth")
@@ -84,7 +91,7 @@ def make(root: Path, motion: str, rig: str, frames: int, size) -> Path:
         frames=frames,
         width=size[0],
         height=size[1],
-        shape=shape_for(motion),
+        shape=shape_for(motion, body),
     )
     if views == 4:
         p["rig"] = "humaneva"
@@ -203,6 +210,7 @@ def main() -> None:
     parser.add_argument("--size", default="640x480")
     parser.add_argument("--motions", default=",".join(MOTIONS))
     parser.add_argument("--rigs", default=",".join(RIGS))
+    parser.add_argument("--bodies", type=int, default=2, help="bodies per (motion, rig)")
     parser.add_argument("--no-track", action="store_true")
     parser.add_argument("--no-crane", action="store_true")
     parser.add_argument("--crane", type=Path, default=CRANE)
@@ -213,41 +221,53 @@ def main() -> None:
 
     print(f"Registration of frame 0, {size[0]}x{size[1]}, shapes away from the builds")
     print(
-        f"{'motion':<14}{'rig':<9}{'joint mm':>9}{'surf mm':>8}{'overlap %':>10}"
+        f"{'motion':<14}{'rig':<9}{'body':>5}{'joint mm':>9}{'surf mm':>8}{'overlap %':>10}"
         f"{'stature':>14}{'seconds':>8}"
     )
     rows = []
+    failed = {rig: 0 for rig in args.rigs.split(",")}
     for rig in args.rigs.split(","):
         for motion in args.motions.split(","):
-            path = make(args.workdir, motion, rig, args.frames, size)
-            out = path.parent / f"{path.name}_registered" / "model"
-            try:
-                r = register_dataset(path, out)
-            except Exception as exc:  # a failed registration is a row, not the end
-                print(f"{motion:<14}{rig:<9}  failed: {exc}")
-                continue
-            rows.append((motion, rig, path, out, r))
-            print(
-                f"{motion:<14}{rig:<9}{r['joint']:9.1f}{r['surface']:8.1f}{r['overlap']:10.2f}"
-                f"{r['stature']:7.3f}/{r['true_stature']:.3f}{r['seconds']:8.1f}"
-            )
+            for body in range(args.bodies):
+                path = make(args.workdir, motion, rig, args.frames, size, body)
+                out = path.parent / f"{path.name}_registered" / "model"
+                try:
+                    r = register_dataset(path, out)
+                except Exception as exc:  # a failed registration is a row, not the end
+                    print(f"{motion:<14}{rig:<9}{body:5d}  failed: {exc}")
+                    failed[rig] += 1
+                    continue
+                rows.append((motion, rig, body, path, out, r))
+                print(
+                    f"{motion:<14}{rig:<9}{body:5d}{r['joint']:9.1f}{r['surface']:8.1f}"
+                    f"{r['overlap']:10.2f}{r['stature']:7.3f}/{r['true_stature']:.3f}"
+                    f"{r['seconds']:8.1f}"
+                )
     for rig in args.rigs.split(","):
-        sel = [r for m, g, _, _, r in rows if g == rig]
+        sel = [r for _, g, _, _, _, r in rows if g == rig]
         if sel:
+            joints = [r["joint"] for r in sel]
             print(
-                f"{'mean':<14}{rig:<9}{np.mean([r['joint'] for r in sel]):9.1f}"
+                f"{'mean':<14}{rig:<9}{'':>5}{np.mean(joints):9.1f}"
                 f"{np.mean([r['surface'] for r in sel]):8.1f}"
                 f"{np.mean([r['overlap'] for r in sel]):10.2f}{'':>14}"
                 f"{np.mean([r['seconds'] for r in sel]):8.1f}"
             )
+            print(
+                f"{'worst':<14}{rig:<9}{'':>5}{np.max(joints):9.1f}   "
+                f"{sum(j < 30.0 for j in joints)} of {len(sel) + failed[rig]} under 30 mm"
+            )
 
     if not args.no_track:
         print(f"\nTracking {args.frames} frames from the registered model vs the true model")
-        print(f"{'motion':<14}{'rig':<9}{'registered':>11}{'true':>8}{'ratio':>7}")
-        for motion, rig, path, out, _ in rows:
+        print(f"{'motion':<14}{'rig':<9}{'body':>5}{'registered':>11}{'true':>8}{'ratio':>7}")
+        for motion, rig, body, path, out, _ in rows:
             registered = tracked_error(path, out)
             true = tracked_error(path, None)
-            print(f"{motion:<14}{rig:<9}{registered:11.1f}{true:8.1f}{registered / true:7.2f}")
+            print(
+                f"{motion:<14}{rig:<9}{body:5d}{registered:11.1f}{true:8.1f}"
+                f"{registered / true:7.2f}"
+            )
 
     if not args.no_crane and (args.crane / "calibration").is_dir():
         print("\nThe crane (frames 0-19, 8 views 1600x1200) through snakemake --cores 2")

@@ -103,26 +103,18 @@ BONES, BONE_PAIRS = _segments()
 
 
 def bone_radii(subject: Subject) -> np.ndarray:
-    """Median distance to its bone of each part's vertices alongside it, (10,) metres.
-
-    Only vertices whose foot on the bone's line falls between its two joints count: a
-    hand beyond the wrist or a foot beyond the ankle is no girth, and counted (as
-    distances to the end joint) they made a forearm 2.5 times too thick and
-    a pair of truly crossed forearms an interpenetration.
-    """
+    """Median distance of each part's vertices to its bone, (10,) metres."""
     from perfcap.skeleton import parts_from_weights
 
     labels = parts_from_weights(subject.weights)
     radii = np.zeros(len(BONES))
     for k, (a, b) in enumerate(BONES):
         v = subject.vertices[labels == a]
-        p, q = subject.joints[a], subject.joints[b]
-        t = (v - p) @ (q - p) / max(float((q - p) @ (q - p)), 1e-12)
-        alongside = (t > 0.0) & (t < 1.0)
-        if not np.any(alongside):
+        if len(v) == 0:
             continue
-        d = np.linalg.norm(v - p - t[:, None] * (q - p), axis=1)
-        radii[k] = float(np.median(d[alongside]))
+        p, q = subject.joints[a], subject.joints[b]
+        t = np.clip((v - p) @ (q - p) / max(float((q - p) @ (q - p)), 1e-12), 0.0, 1.0)
+        radii[k] = float(np.median(np.linalg.norm(v - p - t[:, None] * (q - p), axis=1)))
     return radii
 
 

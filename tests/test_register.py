@@ -11,16 +11,25 @@ import pytest
 
 from perfcap import register as R
 from perfcap.articulated import rest_articulated_state
+from perfcap.body import forward_kinematics
 from perfcap.config import section_defaults
 from perfcap.dataset import open_dataset
 from perfcap.errors import InputError
 from perfcap.evaluate import joint_error, surface_error
 from perfcap.hull import carve_hull
 from perfcap.io import read_mesh
+from perfcap.motion import make_motion
 from perfcap.register.fit import limit_violations
-from perfcap.register.search import segment_distances
-from perfcap.register.subject import J, pose, set_direction
+from perfcap.register.search import (
+    ARM_BONES,
+    BONES,
+    bone_radii,
+    interpenetration,
+    segment_distances,
+)
+from perfcap.register.subject import J, pose, set_direction, shape_subject
 from perfcap.shape import Shape
+from perfcap.skeleton import parts_from_weights
 from perfcap.stages import frame_masks
 from perfcap.synth import write_synthetic_dataset
 
@@ -94,6 +103,42 @@ def test_segment_distances_against_brute_force():
         b = p2[k] + t[:, None] * (q2[k] - p2[k])
         brute = np.min(np.linalg.norm(a[:, None] - b[None], axis=2))
         assert d[k] == pytest.approx(brute, abs=5e-3)
+
+
+@pytest.mark.parametrize(
+    "shape", [Shape(), Shape(gender=1.0, weight=0.9, stature=1.95), Shape(gender=0.0, weight=0.1)]
+)
+def test_arm_radii_are_the_girth_alongside_each_bone(shape):
+    """Against the median distance to the bone of the part's vertices around its middle
+    (a fifth of its length): measured within 15 % for the upper arms and forearms of
+    every build; the hand counted in made a forearm 2.6 times too thick. (The shins keep
+    their feet on purpose: see :func:`perfcap.register.search.bone_radii`.)"""
+    subject = shape_subject(shape)
+    labels = parts_from_weights(subject.weights)
+    radii = bone_radii(subject)
+    assert len(ARM_BONES) == 4
+    for k in ARM_BONES:
+        a, b = BONES[k]
+        p, axis = subject.joints[a], subject.joints[b] - subject.joints[a]
+        v = subject.vertices[labels == a]
+        t = (v - p) @ axis / (axis @ axis)
+        d = np.linalg.norm(v - p - t[:, None] * axis, axis=1)
+        assert radii[k] == pytest.approx(np.median(d[np.abs(t - 0.5) < 0.1]), rel=0.25)
+
+
+def test_truly_crossed_forearms_do_not_interpenetrate_and_one_through_the_other_does():
+    subject = shape_subject(Shape(gender=1.0, weight=0.9))
+    clip = make_motion("arms_cross", subject.joints, 90)
+    joints, _ = forward_kinematics(
+        subject.joints, clip.local_rotations[45], clip.root_translation[45]
+    )
+    radii = bone_radii(subject)
+    assert interpenetration(joints, radii).max() == 0.0
+    # The left forearm moved onto the right one, 1 cm off: a near-full crossing.
+    through = joints.copy()
+    offset = joints[J["elbow_r"]] - joints[J["elbow_l"]] + [0.0, 0.0, 0.01]
+    through[[J["elbow_l"], J["wrist_l"]]] += offset
+    assert interpenetration(through, radii).max() > 0.8
 
 
 def stamped(camera, points: np.ndarray) -> np.ndarray:
@@ -327,12 +372,15 @@ def test_unpose_inverts_the_skinning():
         ("jacks", WOMAN, {"motion": "jumping_jacks", "start": 20}, 8.0),
         # A 1.93 m man on one leg, the other knee up (measured 2.8 mm).
         ("kick", MAN, {"motion": "kick", "start": 25}, 8.0),
+        # The same man, forearms crossed in front of the chest (measured 5.1 mm; 50-78 mm
+        # while a hand counted in its forearm's girth made the crossing an interpenetration).
+        ("crossed", MAN, {"motion": "arms_cross", "start": 45}, 10.0),
     ],
 )
 def test_registration_bars_on_8_clean_views(tmp_path, name, shape, changes, joint_bound):
     reg, joint_mm, surface_mm = register(synth(tmp_path / name, shape=shape, **changes))
-    # Measured: surface 1.02 / 1.28 mm, overlap 1.35 / 1.14 %; the issue's bars are 30 mm,
-    # 10 mm and 3 %.
+    # Measured: surface 1.02 / 1.28 / 1.8 mm, overlap 1.35 / 1.14 / 1.02 %; the issue's bars
+    # are 30 mm, 10 mm and 3 %.
     assert joint_mm < joint_bound
     assert surface_mm < 3.5
     assert reg.mean_overlap < 3.0

@@ -102,18 +102,36 @@ def _segments() -> tuple[np.ndarray, np.ndarray]:
 BONES, BONE_PAIRS = _segments()
 
 
+#: Bones of the arms (upper arms and forearms), in :data:`BONES` order.
+ARM_BONES = np.flatnonzero(
+    np.isin(BONES[:, 0], [J[n] for n in ("shoulder_l", "elbow_l", "shoulder_r", "elbow_r")])
+)
+
+
 def bone_radii(subject: Subject) -> np.ndarray:
-    """Median distance of each part's vertices to its bone, (10,) metres."""
+    """Median distance of each part's vertices to its bone, (10,) metres.
+
+    An arm counts only the vertices alongside its bone (their foot on the bone's line
+    between its two joints): the hand continues the forearm's line, and counted as
+    distances to the wrist it made a forearm 2.6 times too thick, so truly crossed
+    forearms scored as passing through each other (crossed arms on 8 clean views
+    registered 27-78 mm off). The legs keep their feet: a foot does stick out of the
+    shin, and the thicker shins keep two legs a skirt hides from passing through each
+    other (a walk in a skirt, feet left out: 105 mm off instead of 23).
+    """
     from perfcap.skeleton import parts_from_weights
 
     labels = parts_from_weights(subject.weights)
     radii = np.zeros(len(BONES))
     for k, (a, b) in enumerate(BONES):
         v = subject.vertices[labels == a]
+        p, q = subject.joints[a], subject.joints[b]
+        t = (v - p) @ (q - p) / max(float((q - p) @ (q - p)), 1e-12)
+        if k in ARM_BONES:
+            v, t = v[(t > 0.0) & (t < 1.0)], t[(t > 0.0) & (t < 1.0)]
         if len(v) == 0:
             continue
-        p, q = subject.joints[a], subject.joints[b]
-        t = np.clip((v - p) @ (q - p) / max(float((q - p) @ (q - p)), 1e-12), 0.0, 1.0)
+        t = np.clip(t, 0.0, 1.0)
         radii[k] = float(np.median(np.linalg.norm(v - p - t[:, None] * (q - p), axis=1)))
     return radii
 

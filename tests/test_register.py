@@ -110,7 +110,7 @@ def test_segment_distances_against_brute_force():
 )
 def test_arm_radii_are_the_girth_alongside_each_bone(shape):
     """Against the median distance to the bone of the part's vertices around its middle
-    (a fifth of its length): measured within 15 % for the upper arms and forearms of
+    (a fifth of its length): measured within 9 % for the upper arms and forearms of
     every build; the hand counted in made a forearm 2.6 times too thick. (The shins keep
     their feet on purpose: see :func:`perfcap.register.search.bone_radii`.)"""
     subject = shape_subject(shape)
@@ -134,7 +134,7 @@ def test_truly_crossed_forearms_do_not_interpenetrate_and_one_through_the_other_
     )
     radii = bone_radii(subject)
     assert interpenetration(joints, radii).max() == 0.0
-    # The left forearm moved onto the right one, 1 cm off: a near-full crossing.
+    # The left forearm moved onto the right one, 1 cm off: a near-full crossing (0.91).
     through = joints.copy()
     offset = joints[J["elbow_r"]] - joints[J["elbow_l"]] + [0.0, 0.0, 0.01]
     through[[J["elbow_l"], J["wrist_l"]]] += offset
@@ -368,7 +368,7 @@ def test_unpose_inverts_the_skinning():
 @pytest.mark.parametrize(
     ("name", "shape", "changes", "joint_bound"),
     [
-        # A 1.56 m woman mid-jump, arms above her head (measured 3.6 mm).
+        # A 1.56 m woman mid-jump, arms above her head (measured 2.3 mm; 3.6 before the arm radii).
         ("jacks", WOMAN, {"motion": "jumping_jacks", "start": 20}, 8.0),
         # A 1.93 m man on one leg, the other knee up (measured 2.8 mm).
         ("kick", MAN, {"motion": "kick", "start": 25}, 8.0),

@@ -127,12 +127,11 @@ def bone_radii(subject: Subject) -> np.ndarray:
         v = subject.vertices[labels == a]
         p, q = subject.joints[a], subject.joints[b]
         t = (v - p) @ (q - p) / max(float((q - p) @ (q - p)), 1e-12)
+        d = np.linalg.norm(v - p - np.clip(t, 0.0, 1.0)[:, None] * (q - p), axis=1)
         if k in ARM_BONES:
-            v, t = v[(t > 0.0) & (t < 1.0)], t[(t > 0.0) & (t < 1.0)]
-        if len(v) == 0:
-            continue
-        t = np.clip(t, 0.0, 1.0)
-        radii[k] = float(np.median(np.linalg.norm(v - p - t[:, None] * (q - p), axis=1)))
+            d = d[(t > 0.0) & (t < 1.0)]
+        if len(d):
+            radii[k] = float(np.median(d))
     return radii
 
 

@@ -149,7 +149,7 @@ register:
   headings: 12
   pitches: [0.0, 20.0, 40.0, 60.0, 80.0]
   hypotheses: 6
-  fits: 3
+  fits: 4
   rounds: 2
   iterations: 15
   lambda_hull: 1.0
@@ -157,6 +157,7 @@ register:
   gate: 0.15
   uncovered_weight: 0.5
   twist: 2.5e-5
+  hinge: 2.5e-4
   shape_prior: 4.0e-6
   limits: 1.0e-3
   shape: true

@@ -57,6 +57,11 @@ MAN = {
 # and the shape prior weighed the silhouettes' residuals). Bounds about 2x.
 TRUE_TRACK_BOUND_MM = 5.0
 REGISTERED_TRACK_BOUND_MM = 6.0
+# MAN's crossed arms fitted from the true pose and shape (see the test): measured 2.2 mm
+# and forearm scale 1.015 (true 1.0); with the upper arms' roll at the full twist prior
+# and no hinge prior, 4.7 mm and 1.059.
+JOINT_FROM_TRUTH_MM = 3.5
+FOREARM_FROM_TRUTH = 0.04
 
 
 def synth(out: Path, frames: int = 1, **changes) -> Path:
@@ -329,6 +334,85 @@ def test_later_frames_are_every_stride_th_of_the_dataset_after_the_registered_on
     assert R.later_frames(list(range(20)), 0, 1, 3) == []  # the registered frame alone
 
 
+def test_hinge_angles_measure_only_a_knee_or_elbow_turning_sideways():
+    """A knee or elbow flexing about the plane its limb bends in, or twisting about its
+    lower bone, is on its hinge; turning about the third axis is not. The synthetic
+    clips, whose generator bends every knee and elbow about a hinge of its own (from the
+    body's forward axis), stay on these hinges."""
+    from perfcap.articulated import ArticulatedState
+    from perfcap.motion import axis_angle_matrix
+    from perfcap.register.fit import hinge_angles
+    from perfcap.register.subject import FORWARD, LIMBS
+
+    body = R.shape_subject(Shape())
+    for k, (upper, middle, end) in enumerate(LIMBS):
+        u = body.joints[J[middle]] - body.joints[J[upper]]
+        f = body.joints[J[end]] - body.joints[J[middle]]
+        # The arms are bent at rest: their plane is their own; the legs are straight.
+        flexion = np.cross(u, f) if upper.startswith("shoulder") else np.cross(u, FORWARD)
+        flexion /= np.linalg.norm(flexion)
+        sideways = np.cross(flexion, f / np.linalg.norm(f))
+        for axis, angle, expected in ((flexion, 1.2, 0.0), (f, 0.8, 0.0), (sideways, 0.3, 0.3)):
+            local = np.tile(np.eye(3), (15, 1, 1))
+            local[J[middle]] = axis_angle_matrix(axis / np.linalg.norm(axis), angle)
+            off = hinge_angles(ArticulatedState(local, np.zeros(3)), body.joints)
+            assert abs(off[k]) == pytest.approx(expected, abs=1e-9)
+            assert np.delete(off, k) == pytest.approx(0.0, abs=1e-12)
+    for motion in ("arms_cross", "squat", "walk", "kick"):
+        clip = make_motion(motion, body.joints, 90)
+        for local in clip.local_rotations[::5]:
+            off = hinge_angles(ArticulatedState(local, np.zeros(3)), body.joints)
+            assert np.abs(off).max() < np.deg2rad(3.0), motion  # measured at most 1.2 degrees
+
+
+def test_aim_limb_points_the_bones_and_keeps_the_knees_and_elbows_on_their_hinges():
+    """Bones pointed exactly, the middle joint only flexing; on the crossed-arms clip's
+    directions the arms take the generator's roll (its hinges come from the body's
+    forward axis, these from the rest arm's plane), so the posed surface is the clip's."""
+    from perfcap.articulated import ArticulatedState
+    from perfcap.motion import axis_angle_matrix
+    from perfcap.register.fit import hinge_angles, twist_angles
+    from perfcap.register.subject import LIMBS, aim_limb
+    from perfcap.synth import make_sequence
+
+    body = R.shape_subject(Shape())
+    rng = np.random.default_rng(3)
+    for chain in LIMBS:
+        a, b, c = (J[n] for n in chain)
+        for _ in range(5):
+            upper = rng.normal(size=3)
+            axis = np.cross(upper, rng.normal(size=3))
+            bend = rng.uniform(np.deg2rad(30.0), np.deg2rad(140.0))
+            lower = axis_angle_matrix(axis / np.linalg.norm(axis), bend) @ upper
+            state = aim_limb(rest_articulated_state(), body.joints, chain, upper, lower)
+            _, joints = pose(body, state)
+            for x, y, d in ((a, b, upper), (b, c, lower)):
+                bone = joints[y] - joints[x]
+                assert bone / np.linalg.norm(bone) == pytest.approx(d / np.linalg.norm(d))
+            assert np.abs(hinge_angles(state, body.joints)).max() < 1e-9
+            # A knee turns about its hinge, and the rest shin is a few degrees off the
+            # hinge's plane: that much of its flexion shows as a twist about the shin.
+            twist = twist_angles(state, body.joints)[2 * LIMBS.index(chain) + 1]
+            assert abs(twist) < (0.04 if chain[0].startswith("hip") else 1e-9)
+    p = section_defaults("synth")
+    p.update(frames=1, motion="arms_cross", start=45)
+    seq = make_sequence(p)
+    body = R.shape_subject(seq.shape)
+    state = rest_articulated_state()
+    local = state.local_rotations
+    local[J["neck"]] = seq.rotations[0, J["pelvis"]].T @ seq.rotations[0, J["neck"]]
+    local[J["pelvis"]] = seq.rotations[0, J["pelvis"]]
+    state = ArticulatedState(local, seq.joints[0, 0] - body.joints[0])
+    for chain in LIMBS[2:]:
+        a, b, c = (J[n] for n in chain)
+        t = seq.joints[0]
+        state = aim_limb(state, body.joints, chain, t[b] - t[a], t[c] - t[b])
+    true_vertices = seq.vertices(0, body)
+    arms = np.isin(body.weights.argmax(axis=1), [J["elbow_l"], J["elbow_r"]])
+    error = np.linalg.norm(pose(body, state)[0][arms] - true_vertices[arms], axis=1)
+    assert 1000 * np.percentile(error, 95) < 3.0  # measured 1.1 mm; 30 mm by smallest rotations
+
+
 def test_a_deep_squat_is_within_the_knee_limit_and_a_knee_bent_forward_is_not():
     """In a squat the torso pitches forward, so in its frame the thigh points forward and
     a little up while the shin hangs down: the knee bends toward the back of the thigh
@@ -385,6 +469,39 @@ def test_registration_bars_on_8_clean_views(tmp_path, name, shape, changes, join
     assert surface_mm < 3.5
     assert reg.mean_overlap < 3.0
     assert reg.shape.stature == pytest.approx(shape["stature"], abs=0.008)  # 2-3 mm off
+
+
+@pytest.mark.slow
+def test_a_fit_started_at_the_true_crossed_arms_stays_there(tmp_path):
+    """Crossed arms roll each upper arm 50-65 degrees about itself. Started at the true
+    pose and shape, the pose and shape fit keeps them: with the upper arms' roll held to
+    zero (the full twist prior) it swung the forearms off their elbow hinges instead and
+    lengthened them to fill the silhouettes (numbers above)."""
+    from perfcap.articulated import ArticulatedState
+    from perfcap.register.subject import observe
+    from perfcap.skeleton import PARENTS
+    from perfcap.synth import make_sequence
+
+    changes = {"motion": "arms_cross", "start": 45}
+    ds = open_dataset(synth(tmp_path / "crossed", shape=MAN, **changes))
+    p = section_defaults("synth")
+    p.update(frames=1, shape=MAN, **changes)
+    seq = make_sequence(p)
+    rot = seq.rotations[0]
+    local = np.array([rot[j] if PARENTS[j] < 0 else rot[PARENTS[j]].T @ rot[j] for j in range(15)])
+    truth = ArticulatedState(local, seq.joints[0, 0] - seq.body.joints[0])
+    masks = frame_masks(ds, 0)
+    hull = carve_hull(ds.cameras, masks, frame=0)
+    obs = observe(
+        ds.cameras, masks, hull.vertices, hull.faces, hull.normals, ds.up, hull.voxel_size, 0
+    )
+    subject = shape_subject(Shape.from_dict(MAN))
+    np.testing.assert_allclose(pose(subject, truth)[1], seq.joints[0], atol=1e-9)
+    fit = R.fit_pose_shape(subject, truth, obs, R.RegisterOptions())
+    joint_mm = 1000 * joint_error(fit.joints, seq.joints[0])
+    print(f"from the truth: {joint_mm:.1f} mm, forearm {fit.subject.shape.forearm:.3f}")
+    assert joint_mm < JOINT_FROM_TRUTH_MM
+    assert fit.subject.shape.forearm == pytest.approx(1.0, abs=FOREARM_FROM_TRUTH)
 
 
 @pytest.mark.slow

@@ -25,8 +25,9 @@ registered to the first frame. This module makes one from the shape space of
    (:func:`perfcap.silhouette.uncovered_residuals`). The hull, always too fat, adds a
    weak point-to-plane term that fades over the iterations and, once the pose is found
    (the second half), only holds vertices from leaving it; priors keep the limbs
-   untwisted and the shape near MakeHuman's average, weighed by what the silhouettes
-   leave unexplained (:func:`perfcap.register.fit.data_shape_prior`).
+   untwisted, knees and elbows on their hinges and the shape near MakeHuman's average,
+   weighed by what the silhouettes leave unexplained
+   (:func:`perfcap.register.fit.data_shape_prior`).
 4. **Shape over frames** (:func:`fit_over_frames`): one frame leaves a joint inside a
    straight limb to the shape prior, so the pose is carried over later frames (every
    ``shape_stride``-th, ``shape_frames`` in all, each fitted from the last with the
@@ -143,7 +144,12 @@ class RegisterOptions:
         silhouettes, and at full weight they inflate the body's girth everywhere.
     twist : float
         Weight of the prior against twisting a limb about its bone, m^2 per rad^2 (the
-        data terms are mean squared contour distances in m^2).
+        data terms are mean squared contour distances in m^2); a hip's or shoulder's
+        twist weighs :data:`perfcap.register.fit.UPPER_TWIST` of it.
+    hinge : float
+        Weight of the prior against a knee or elbow turning off its hinge, neither
+        flexing nor twisting (:func:`perfcap.register.fit.hinge_angles`), m^2 per
+        rad^2.
     shape_prior : float
         Largest weight of the shape prior, m^2 per squared prior standard deviation.
         Once the pose is found the weight is the silhouettes' unexplained energy over
@@ -175,7 +181,7 @@ class RegisterOptions:
     headings: int = 12
     pitches: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0, 80.0)
     hypotheses: int = 6
-    fits: int = 3
+    fits: int = 4
     rounds: int = 2
     iterations: int = 15
     lambda_hull: float = 1.0
@@ -183,6 +189,7 @@ class RegisterOptions:
     gate: float = 0.15
     uncovered_weight: float = 0.5
     twist: float = 2.5e-5
+    hinge: float = 2.5e-4
     shape_prior: float = 4e-6
     limits: float = 1e-3
     shape: bool = True

@@ -25,6 +25,7 @@ from perfcap.register.subject import (
     J,
     Observation,
     Subject,
+    limb_hinge,
     pose,
     shape_subject,
     thigh_front,
@@ -213,9 +214,59 @@ def _twist_axes(rest_joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def twist_angles(state: ArticulatedState, rest_joints: np.ndarray) -> np.ndarray:
-    """Twist of each limb joint's local rotation about its bone, radians, (8,)."""
+    """Twist of each limb joint's local rotation about its bone, radians, (8,): for
+    each limb of :data:`LIMBS`, its upper joint (hip, shoulder) then its middle one."""
     joints, axes = _twist_axes(rest_joints)
     return np.einsum("ja,ja->j", log_so3(state.local_rotations[joints]), axes)
+
+
+#: Weight of an upper joint's twist prior (hip, shoulder) relative to ``twist``. A
+#: thigh's or upper arm's roll turns the bent limb below it, so the silhouettes see it
+#: wherever the knee or elbow bends; crossed arms roll each upper arm 50-65 degrees.
+#: At full weight the fit left the upper arms unrolled and swung the forearms off their
+#: elbow hinges, then lengthened the forearms to fill the silhouettes (crossed arms on
+#: 8 clean views from the true pose and shape: 4.3 mm, forearm scale 1.09 for 1.02).
+#: A little weight still holds the roll of a straight limb, which nothing shows.
+UPPER_TWIST = 0.02
+
+
+def hinge_axes(rest_joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Knees and elbows, and the axis about which each may not turn, rest pose.
+
+    Each middle joint flexes about its hinge (:func:`perfcap.register.subject.limb_hinge`)
+    and twists about its lower bone; the third axis, normal to both, is the one
+    returned: a knee or elbow does not turn sideways.
+
+    Parameters
+    ----------
+    rest_joints : (15, 3) float, metres
+
+    Returns
+    -------
+    joints : (4,) int
+        The middle joints of :data:`LIMBS`.
+    axes : (4, 3) float
+        Unit axes, rest frame.
+    """
+    joints, axes = [], []
+    for chain in LIMBS:
+        middle, end = J[chain[1]], J[chain[2]]
+        off = np.cross(limb_hinge(rest_joints, chain), rest_joints[end] - rest_joints[middle])
+        joints.append(middle)
+        axes.append(off / np.linalg.norm(off))
+    return np.asarray(joints), np.asarray(axes)
+
+
+def hinge_angles(state: ArticulatedState, rest_joints: np.ndarray) -> np.ndarray:
+    """How far each knee and elbow turns off its hinge (:func:`hinge_axes`): the
+    component of its local rotation along the axis that is neither its flexion nor its
+    twist, radians, (4,)."""
+    joints, axes = hinge_axes(rest_joints)
+    return np.einsum("ja,ja->j", log_so3(state.local_rotations[joints]), axes)
+
+
+#: Per-joint factors of the twist prior, in :func:`twist_angles` order.
+TWIST_SCALE = np.tile([UPPER_TWIST, 1.0], len(LIMBS))
 
 
 def limit_violations(state: ArticulatedState, rest_joints: np.ndarray) -> np.ndarray:
@@ -259,10 +310,12 @@ def prior_residuals(
     options: RegisterOptions,
     fit_shape: bool,
 ) -> np.ndarray:
-    """Stacked prior residuals: limb twists, joint limits and, when fitting shape, the
-    shape prior."""
+    """Stacked prior residuals: limb twists (the upper joints' at :data:`UPPER_TWIST`
+    of the weight), knees and elbows off their hinges, joint limits and, when fitting
+    shape, the shape prior."""
     parts = [
-        np.sqrt(options.twist) * twist_angles(state, subject_joints),
+        np.sqrt(options.twist * TWIST_SCALE) * twist_angles(state, subject_joints),
+        np.sqrt(options.hinge) * hinge_angles(state, subject_joints),
         np.sqrt(options.limits) * limit_violations(state, subject_joints),
     ]
     if fit_shape:

@@ -26,6 +26,7 @@ from perfcap.register.subject import (
     J,
     Observation,
     Subject,
+    aim_limb,
     body_axes,
     centre_on_hull,
     feet_on_floor,
@@ -284,16 +285,13 @@ def swap_limbs(
     subject: Subject, state: ArticulatedState, left: tuple, right: tuple
 ) -> ArticulatedState:
     """The pose with two limbs' bone directions exchanged (each keeps its own root)."""
-    _, glob = forward_kinematics(subject.joints, state.local_rotations, state.root_translation)
-    directions = {}
+    joints, _ = forward_kinematics(subject.joints, state.local_rotations, state.root_translation)
+    bones = {}
     for chain in (left, right):
-        for joint, child in zip(chain[:2], chain[1:], strict=True):
-            directions[joint] = glob[J[joint]] @ (
-                subject.joints[J[child]] - subject.joints[J[joint]]
-            )
-    for a, b in ((left, right), (right, left)):
-        for k, (joint, child) in enumerate(zip(a[:2], a[1:], strict=True)):
-            state = set_direction(state, subject.joints, J[joint], J[child], directions[b[k]])
+        a, b, c = (J[n] for n in chain)
+        bones[chain] = (joints[b] - joints[a], joints[c] - joints[b])
+    for mine, other in ((left, right), (right, left)):
+        state = aim_limb(state, subject.joints, mine, *bones[other])
     return state
 
 
@@ -650,8 +648,7 @@ def best_limb(
     uppers, lowers = np.concatenate(uppers) @ torso.T, np.concatenate(lowers) @ torso.T
     glob, joints = limb_poses(subject, state, chain, uppers, lowers, fixed_foot)
     k = int(np.argmin(search.scores(glob, joints)))
-    trial = set_direction(state, subject.joints, J[chain[0]], J[chain[1]], uppers[k])
-    trial = set_direction(trial, subject.joints, J[chain[1]], J[chain[2]], lowers[k])
+    trial = aim_limb(state, subject.joints, chain, uppers[k], lowers[k])
     if leg and foot is not None:
         trial = feet_on_floor(subject, flat_feet(subject, trial, obs, heading), obs)
     return trial
@@ -773,20 +770,17 @@ def flipped(subject: Subject, obs: Observation, hypothesis: Hypothesis) -> Hypot
     """
     from perfcap.motion import axis_angle_matrix
 
-    _, glob = forward_kinematics(
+    joints, _ = forward_kinematics(
         subject.joints, hypothesis.state.local_rotations, hypothesis.state.root_translation
     )
     local = hypothesis.state.local_rotations.copy()
     local[0] = axis_angle_matrix(obs.up, np.pi) @ local[0]
     state = ArticulatedState(local, hypothesis.state.root_translation)
     for mine, other in ((0, 1), (1, 0), (2, 3), (3, 2)):
-        for joint, child in zip(LIMBS[mine][:2], LIMBS[mine][1:], strict=True):
-            o_joint, o_child = (
-                LIMBS[other][LIMBS[mine].index(joint)],
-                LIMBS[other][LIMBS[mine].index(child)],
-            )
-            d = glob[J[o_joint]] @ (subject.joints[J[o_child]] - subject.joints[J[o_joint]])
-            state = set_direction(state, subject.joints, J[joint], J[child], d)
+        a, b, c = (J[n] for n in LIMBS[other])
+        state = aim_limb(
+            state, subject.joints, LIMBS[mine], joints[b] - joints[a], joints[c] - joints[b]
+        )
     heading = hypothesis.heading + np.pi
     state = feet_on_floor(subject, flat_feet(subject, state, obs, heading), obs)
     return Hypothesis(state, np.inf, heading, hypothesis.pitch)

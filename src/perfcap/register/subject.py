@@ -304,6 +304,107 @@ def set_direction(
     return ArticulatedState(local, state.root_translation)
 
 
+#: Rest bend (radians) above which a knee's or elbow's hinge is the normal of the plane
+#: its two rest bones span; a straighter rest limb takes the plane of its upper bone and
+#: the body's forward direction.
+HINGE_REST_BEND = np.deg2rad(15.0)
+
+
+#: Bend (radians) below which :func:`aim_limb` takes the smallest rotations: the plane
+#: of a nearly straight limb, and so the roll it gives the upper bone, is noise.
+AIM_MIN_BEND = np.deg2rad(20.0)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def limb_hinge(rest_joints: np.ndarray, chain: tuple[str, str, str]) -> np.ndarray:
+    """The flexion axis of a limb's middle joint (knee, elbow), rest frame.
+
+    Oriented so that turning the lower bone by a positive angle about it bends the limb
+    the way it bends: an elbow toward the front, a knee toward the back. A limb bent at
+    rest (the built-in body's elbows, by about 45 degrees) flexes in its own rest plane;
+    a straight one in the plane of its upper bone and the forward direction.
+
+    Parameters
+    ----------
+    rest_joints : (15, 3) float, metres
+    chain : (upper, middle, end) joint names, one of :data:`LIMBS`
+
+    Returns
+    -------
+    (3,) float, unit
+    """
+    upper, middle, end = (J[n] for n in chain)
+    u = _unit(rest_joints[middle] - rest_joints[upper])
+    f = _unit(rest_joints[end] - rest_joints[middle])
+    bend = np.cross(u, f)
+    if np.arcsin(min(float(np.linalg.norm(bend)), 1.0)) >= HINGE_REST_BEND:
+        return _unit(bend)
+    leg = chain[0].startswith("hip")
+    return _unit(np.cross(FORWARD, u) if leg else np.cross(u, FORWARD))
+
+
+def aim_limb(
+    state: ArticulatedState,
+    rest_joints: np.ndarray,
+    chain: tuple[str, str, str],
+    upper_dir: np.ndarray,
+    lower_dir: np.ndarray,
+) -> ArticulatedState:
+    """Point a limb's two bones along world directions, its middle joint on its hinge.
+
+    The upper joint (hip, shoulder) takes the rotation that points its bone along
+    ``upper_dir`` with the limb's hinge (:func:`limb_hinge`) across the wanted bend, so
+    the middle joint (knee, elbow) only flexes. Crossed arms roll each upper arm by
+    50-65 degrees this way; :func:`set_direction` on each bone would swing the forearm
+    sideways off its hinge instead. A limb bent less than :data:`AIM_MIN_BEND` takes
+    the smallest rotations. The end joint keeps its local rotation.
+
+    Parameters
+    ----------
+    state : ArticulatedState
+    rest_joints : (15, 3) float, metres
+    chain : (upper, middle, end) joint names, one of :data:`LIMBS`
+    upper_dir, lower_dir : (3,) float
+        World directions of the bones upper -> middle and middle -> end.
+
+    Returns
+    -------
+    ArticulatedState
+    """
+    from perfcap.motion import axis_angle_matrix, frame_alignment
+
+    a, b, c = (J[n] for n in chain)
+    u1, f1 = _unit(np.asarray(upper_dir, float)), _unit(np.asarray(lower_dir, float))
+    across = np.cross(u1, f1)
+    sin_bend = float(np.linalg.norm(across))
+    u0 = _unit(rest_joints[b] - rest_joints[a])
+    f0 = _unit(rest_joints[c] - rest_joints[b])
+    n0 = limb_hinge(rest_joints, chain)
+    # A rest lower bone off the hinge's plane (the legs' few degrees of knock-knee) stays
+    # that far off it: the hinge must make the same angle with the wanted lower bone.
+    off_plane = float(n0 @ f0)
+    if np.arcsin(min(sin_bend, 1.0)) < AIM_MIN_BEND or abs(off_plane) >= 0.5 * sin_bend:
+        state = set_direction(state, rest_joints, a, b, u1)
+        return set_direction(state, rest_joints, b, c, f1)
+    in_plane = _unit(f1 - (f1 @ u1) * u1)
+    tilt = np.arcsin(off_plane / sin_bend)
+    n1 = np.cos(tilt) * across / sin_bend + np.sin(tilt) * in_plane
+    _, glob = forward_kinematics(rest_joints, state.local_rotations, state.root_translation)
+    ga = frame_alignment(u0, n0, u1, n1)  # rest bone onto u1, rest hinge onto n1
+    # The flexion about n0 taking the rest lower bone onto the wanted one.
+    target = ga.T @ f1
+    p0, p1 = f0 - off_plane * n0, target - (target @ n0) * n0
+    flex = np.arctan2(np.cross(p0, p1) @ n0, p0 @ p1)
+    local = state.local_rotations.copy()
+    parent = glob[PARENTS[a]] if PARENTS[a] >= 0 else np.eye(3)
+    local[a] = parent.T @ ga
+    local[b] = axis_angle_matrix(n0, flex)
+    return ArticulatedState(local, state.root_translation)
+
+
 def state_from_joints(rest_joints: np.ndarray, joints: np.ndarray) -> ArticulatedState:
     """A pose whose skeleton points every bone where ``joints`` do.
 
@@ -425,7 +526,11 @@ def canonical_subject(
 
 
 def moved_onto(subject: Subject, joints: np.ndarray, obs: Observation) -> ArticulatedState:
-    """A pose with the bones of ``joints`` (no twist), moved horizontally so that its
-    surface centroid is over the hull's (the starting guess of a lost frame)."""
+    """A pose with the bones of ``joints``, knees and elbows on their hinges
+    (:func:`aim_limb`), moved horizontally so that its surface centroid is over the
+    hull's (the starting guess of a later or lost frame)."""
     state = state_from_joints(subject.joints, joints)
+    for chain in LIMBS:
+        a, b, c = (J[n] for n in chain)
+        state = aim_limb(state, subject.joints, chain, joints[b] - joints[a], joints[c] - joints[b])
     return centre_on_hull(subject, state, obs)

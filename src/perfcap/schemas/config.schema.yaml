@@ -166,6 +166,7 @@ $defs:
       gate: {type: number, exclusiveMinimum: 0}
       uncovered_weight: {type: number, minimum: 0}
       twist: {type: number, minimum: 0}
+      hinge: {type: number, minimum: 0}
       shape_prior: {type: number, minimum: 0}
       limits: {type: number, minimum: 0}
       shape: {type: boolean}
@@ -381,7 +382,7 @@ properties:
       headings: 12
       pitches: [0.0, 20.0, 40.0, 60.0, 80.0]
       hypotheses: 6
-      fits: 3
+      fits: 4
       rounds: 2
       iterations: 15
       lambda_hull: 1.0
@@ -389,6 +390,7 @@ properties:
       gate: 0.15
       uncovered_weight: 0.5
       twist: 2.5e-5
+      hinge: 2.5e-4
       shape_prior: 4.0e-6
       limits: 1.0e-3
       shape: true

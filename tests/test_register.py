@@ -456,9 +456,10 @@ def test_unpose_inverts_the_skinning():
         ("jacks", WOMAN, {"motion": "jumping_jacks", "start": 20}, 8.0),
         # A 1.93 m man on one leg, the other knee up (measured 2.8 mm).
         ("kick", MAN, {"motion": "kick", "start": 25}, 8.0),
-        # The same man, forearms crossed in front of the chest (measured 5.1 mm; 50-78 mm
-        # while a hand counted in its forearm's girth made the crossing an interpenetration).
-        ("crossed", MAN, {"motion": "arms_cross", "start": 45}, 10.0),
+        # The same man, forearms crossed in front of the chest (measured 2.3 mm; 5.1 mm
+        # with the upper arms' roll held at zero, 50-78 mm while a hand counted in its
+        # forearm's girth made the crossing an interpenetration).
+        ("crossed", MAN, {"motion": "arms_cross", "start": 45}, 6.0),
     ],
 )
 def test_registration_bars_on_8_clean_views(tmp_path, name, shape, changes, joint_bound):

@@ -648,6 +648,8 @@ def best_limb(
     uppers, lowers = np.concatenate(uppers) @ torso.T, np.concatenate(lowers) @ torso.T
     glob, joints = limb_poses(subject, state, chain, uppers, lowers, fixed_foot)
     k = int(np.argmin(search.scores(glob, joints)))
+    # The candidates are scored with the smallest rotations (a limb's roll barely shows
+    # at search resolution); the chosen one is posed on its hinge.
     trial = aim_limb(state, subject.joints, chain, uppers[k], lowers[k])
     if leg and foot is not None:
         trial = feet_on_floor(subject, flat_feet(subject, trial, obs, heading), obs)

@@ -20,12 +20,13 @@ from perfcap.body import forward_kinematics
 from perfcap.register.subject import (
     FORWARD,
     LEFT,
+    LIMB_JOINTS,
     LIMBS,
     UP,
     J,
     Observation,
     Subject,
-    limb_hinge,
+    limb_hinges,
     pose,
     shape_subject,
     thigh_front,
@@ -233,7 +234,7 @@ UPPER_TWIST = 0.02
 def hinge_axes(rest_joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Knees and elbows, and the axis about which each may not turn, rest pose.
 
-    Each middle joint flexes about its hinge (:func:`perfcap.register.subject.limb_hinge`)
+    Each middle joint flexes about its hinge (:func:`perfcap.register.subject.limb_hinges`)
     and twists about its lower bone; the third axis, normal to both, is the one
     returned: a knee or elbow does not turn sideways.
 
@@ -248,13 +249,9 @@ def hinge_axes(rest_joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     axes : (4, 3) float
         Unit axes, rest frame.
     """
-    joints, axes = [], []
-    for chain in LIMBS:
-        middle, end = J[chain[1]], J[chain[2]]
-        off = np.cross(limb_hinge(rest_joints, chain), rest_joints[end] - rest_joints[middle])
-        joints.append(middle)
-        axes.append(off / np.linalg.norm(off))
-    return np.asarray(joints), np.asarray(axes)
+    middle, end = LIMB_JOINTS[:, 1], LIMB_JOINTS[:, 2]
+    off = np.cross(limb_hinges(rest_joints), rest_joints[end] - rest_joints[middle])
+    return middle, off / np.linalg.norm(off, axis=1, keepdims=True)
 
 
 def hinge_angles(state: ArticulatedState, rest_joints: np.ndarray) -> np.ndarray:

@@ -31,6 +31,7 @@ from perfcap.register.subject import (
     centre_on_hull,
     feet_on_floor,
     heading_rotation,
+    limb_bones,
     pose,
     pose_points,
     set_direction,
@@ -286,10 +287,7 @@ def swap_limbs(
 ) -> ArticulatedState:
     """The pose with two limbs' bone directions exchanged (each keeps its own root)."""
     joints, _ = forward_kinematics(subject.joints, state.local_rotations, state.root_translation)
-    bones = {}
-    for chain in (left, right):
-        a, b, c = (J[n] for n in chain)
-        bones[chain] = (joints[b] - joints[a], joints[c] - joints[b])
+    bones = {chain: limb_bones(joints, chain) for chain in (left, right)}
     for mine, other in ((left, right), (right, left)):
         state = aim_limb(state, subject.joints, mine, *bones[other])
     return state
@@ -779,10 +777,7 @@ def flipped(subject: Subject, obs: Observation, hypothesis: Hypothesis) -> Hypot
     local[0] = axis_angle_matrix(obs.up, np.pi) @ local[0]
     state = ArticulatedState(local, hypothesis.state.root_translation)
     for mine, other in ((0, 1), (1, 0), (2, 3), (3, 2)):
-        a, b, c = (J[n] for n in LIMBS[other])
-        state = aim_limb(
-            state, subject.joints, LIMBS[mine], joints[b] - joints[a], joints[c] - joints[b]
-        )
+        state = aim_limb(state, subject.joints, LIMBS[mine], *limb_bones(joints, LIMBS[other]))
     heading = hypothesis.heading + np.pi
     state = feet_on_floor(subject, flat_feet(subject, state, obs, heading), obs)
     return Hypothesis(state, np.inf, heading, hypothesis.pitch)

@@ -319,31 +319,42 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def limb_hinge(rest_joints: np.ndarray, chain: tuple[str, str, str]) -> np.ndarray:
-    """The flexion axis of a limb's middle joint (knee, elbow), rest frame.
+#: The joints of :data:`LIMBS`, (4, 3) int: upper, middle, end.
+LIMB_JOINTS = np.array([[J[n] for n in chain] for chain in LIMBS])
 
-    Oriented so that turning the lower bone by a positive angle about it bends the limb
+
+def limb_hinges(rest_joints: np.ndarray) -> np.ndarray:
+    """The flexion axes of the knees and elbows, rest frame, in :data:`LIMBS` order.
+
+    Oriented so that turning the lower bone by a positive angle about one bends its limb
     the way it bends: an elbow toward the front, a knee toward the back. A limb bent at
-    rest (the built-in body's elbows, by about 45 degrees) flexes in its own rest plane;
-    a straight one in the plane of its upper bone and the forward direction.
+    rest by :data:`HINGE_REST_BEND` or more (the built-in body's elbows, by about 45
+    degrees) flexes in its own rest plane; a straighter one in the plane of its upper
+    bone and the forward direction.
 
     Parameters
     ----------
     rest_joints : (15, 3) float, metres
-    chain : (upper, middle, end) joint names, one of :data:`LIMBS`
 
     Returns
     -------
-    (3,) float, unit
+    (4, 3) float, unit rows
     """
-    upper, middle, end = (J[n] for n in chain)
-    u = _unit(rest_joints[middle] - rest_joints[upper])
-    f = _unit(rest_joints[end] - rest_joints[middle])
+    upper, middle, end = (rest_joints[LIMB_JOINTS[:, k]] for k in range(3))
+    u = (middle - upper) / np.linalg.norm(middle - upper, axis=1, keepdims=True)
+    f = (end - middle) / np.linalg.norm(end - middle, axis=1, keepdims=True)
     bend = np.cross(u, f)
-    if np.arcsin(min(float(np.linalg.norm(bend)), 1.0)) >= HINGE_REST_BEND:
-        return _unit(bend)
-    leg = chain[0].startswith("hip")
-    return _unit(np.cross(FORWARD, u) if leg else np.cross(u, FORWARD))
+    sin_bend = np.linalg.norm(bend, axis=1, keepdims=True)
+    leg = np.array([chain[0].startswith("hip") for chain in LIMBS])[:, None]
+    straight = np.where(leg, np.cross(FORWARD, u), np.cross(u, FORWARD))
+    hinge = np.where(sin_bend >= np.sin(HINGE_REST_BEND), bend, straight)
+    return hinge / np.linalg.norm(hinge, axis=1, keepdims=True)
+
+
+def limb_bones(joints: np.ndarray, chain: tuple[str, str, str]) -> tuple[np.ndarray, np.ndarray]:
+    """A limb's two bone vectors in a skeleton: upper -> middle and middle -> end, metres."""
+    a, b, c = (J[n] for n in chain)
+    return joints[b] - joints[a], joints[c] - joints[b]
 
 
 def aim_limb(
@@ -356,7 +367,7 @@ def aim_limb(
     """Point a limb's two bones along world directions, its middle joint on its hinge.
 
     The upper joint (hip, shoulder) takes the rotation that points its bone along
-    ``upper_dir`` with the limb's hinge (:func:`limb_hinge`) across the wanted bend, so
+    ``upper_dir`` with the limb's hinge (:func:`limb_hinges`) across the wanted bend, so
     the middle joint (knee, elbow) only flexes. Crossed arms roll each upper arm by
     50-65 degrees this way; :func:`set_direction` on each bone would swing the forearm
     sideways off its hinge instead. A limb bent less than :data:`AIM_MIN_BEND` takes
@@ -382,7 +393,7 @@ def aim_limb(
     sin_bend = float(np.linalg.norm(across))
     u0 = _unit(rest_joints[b] - rest_joints[a])
     f0 = _unit(rest_joints[c] - rest_joints[b])
-    n0 = limb_hinge(rest_joints, chain)
+    n0 = limb_hinges(rest_joints)[LIMBS.index(chain)]
     # A rest lower bone off the hinge's plane (the legs' few degrees of knock-knee) stays
     # that far off it: the hinge must make the same angle with the wanted lower bone.
     off_plane = float(n0 @ f0)
@@ -531,6 +542,5 @@ def moved_onto(subject: Subject, joints: np.ndarray, obs: Observation) -> Articu
     hull's (the starting guess of a later or lost frame)."""
     state = state_from_joints(subject.joints, joints)
     for chain in LIMBS:
-        a, b, c = (J[n] for n in chain)
-        state = aim_limb(state, subject.joints, chain, joints[b] - joints[a], joints[c] - joints[b])
+        state = aim_limb(state, subject.joints, chain, *limb_bones(joints, chain))
     return centre_on_hull(subject, state, obs)

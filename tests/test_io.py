@@ -95,3 +95,26 @@ def test_npz_round_trip_is_numpys_format_and_reproducible(tmp_path, compress):
     if compress:
         save_npz(tmp_path / "stored.npz", arrays, compress=False)
         assert first.stat().st_size < 0.8 * (tmp_path / "stored.npz").stat().st_size
+
+
+def test_atomic_output_clears_a_killed_writers_temporary(tmp_path):
+    """A writer killed mid-file leaves ``.<name>.<random><suffix>``; writing that file again
+    removes it, and leaves other files' temporaries alone."""
+    from perfcap.io import atomic_output
+
+    target = tmp_path / "000001.ply"
+    stale = tmp_path / ".000001.ply.k3j2x9q1.ply"
+    other = tmp_path / ".000002.ply.a8d7f6e5.ply"
+    stale.write_bytes(b"ply\nformat binary_little_endian 1.0\n")
+    other.write_bytes(b"ply\n")
+    with atomic_output(target) as tmp:
+        assert tmp.name.startswith(".000001.ply.") and tmp.suffix == ".ply"
+        assert not stale.exists()
+        tmp.write_bytes(b"whole")
+    assert target.read_bytes() == b"whole"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [other.name, target.name]
+    with pytest.raises(RuntimeError), atomic_output(target) as tmp:
+        tmp.write_bytes(b"half")
+        raise RuntimeError
+    assert target.read_bytes() == b"whole"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [other.name, target.name]

@@ -8,6 +8,7 @@ target and renamed into place only once it is whole.
 from __future__ import annotations
 
 import contextlib
+import glob
 import io
 import json
 import os
@@ -37,12 +38,20 @@ def atomic_output(path: str | os.PathLike, suffix: str | None = None) -> Iterato
     ------
     Path
         Where to write. Removed if the block raises.
+
+    Notes
+    -----
+    Temporaries of ``path`` left by an earlier, killed writer are removed first, so
+    two processes must not write the same file at once (Snakemake never does).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent
-    )
+    prefix, suffix = f".{path.name}.", suffix or path.suffix
+    # A writer killed with -9 never reaches its ``finally``: its temporary stays behind.
+    # The rerun that writes the same file again clears it, so nothing is left over.
+    for stale in path.parent.glob(f"{glob.escape(prefix)}*{glob.escape(suffix)}"):
+        stale.unlink(missing_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:

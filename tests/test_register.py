@@ -365,6 +365,21 @@ def test_hinge_angles_measure_only_a_knee_or_elbow_turning_sideways():
             assert np.abs(off).max() < np.deg2rad(3.0), motion  # measured at most 1.2 degrees
 
 
+def test_prior_axes_are_each_skeletons_own():
+    """The priors' axes, kept per rest skeleton, are those computed from it afresh: a
+    second body (another shape) gets its own, and the kept arrays cannot be changed."""
+    from perfcap.register.fit import _twist_axes, hinge_axes, prior_axes
+
+    for shape in (Shape(), Shape(gender=1.0, upper_arm=1.2, shin=0.8, stature=1.9)):
+        rest = R.shape_subject(shape).joints
+        kept = prior_axes(rest)
+        assert kept is prior_axes(rest.copy())
+        for got, fresh in zip(kept, (*_twist_axes(rest), *hinge_axes(rest)), strict=True):
+            np.testing.assert_array_equal(got, fresh)
+            assert not got.flags.writeable
+    assert not np.allclose(prior_axes(rest)[3], prior_axes(R.shape_subject(Shape()).joints)[3])
+
+
 def test_aim_limb_points_the_bones_and_keeps_the_knees_and_elbows_on_their_hinges():
     """Bones pointed exactly, the middle joint only flexing; on the crossed-arms clip's
     directions the arms take the generator's roll (its hinges come from the body's

@@ -5,6 +5,7 @@ priors."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -217,7 +218,7 @@ def _twist_axes(rest_joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def twist_angles(state: ArticulatedState, rest_joints: np.ndarray) -> np.ndarray:
     """Twist of each limb joint's local rotation about its bone, radians, (8,): for
     each limb of :data:`LIMBS`, its upper joint (hip, shoulder) then its middle one."""
-    joints, axes = _twist_axes(rest_joints)
+    joints, axes = prior_axes(rest_joints)[:2]
     return np.einsum("ja,ja->j", log_so3(state.local_rotations[joints]), axes)
 
 
@@ -258,8 +259,33 @@ def hinge_angles(state: ArticulatedState, rest_joints: np.ndarray) -> np.ndarray
     """How far each knee and elbow turns off its hinge (:func:`hinge_axes`): the
     component of its local rotation along the axis that is neither its flexion nor its
     twist, radians, (4,)."""
-    joints, axes = hinge_axes(rest_joints)
+    joints, axes = prior_axes(rest_joints)[2:]
     return np.einsum("ja,ja->j", log_so3(state.local_rotations[joints]), axes)
+
+
+def prior_axes(rest_joints: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_twist_axes` and :func:`hinge_axes` of a rest skeleton, computed once per
+    skeleton: the priors' forward differences evaluate them about 30 times an iteration
+    with the same rest joints (:func:`prior_residuals` 764 -> 551 us a call).
+
+    Returns
+    -------
+    twist_joints : (8,) int
+    twist_axes : (8, 3) float
+    hinge_joints : (4,) int
+    hinge_axes : (4, 3) float
+        Read-only arrays.
+    """
+    return _prior_axes(np.ascontiguousarray(rest_joints, dtype=np.float64).tobytes())
+
+
+@lru_cache(maxsize=32)
+def _prior_axes(rest_bytes: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    rest = np.frombuffer(rest_bytes, dtype=np.float64).reshape(-1, 3)
+    out = (*_twist_axes(rest), *hinge_axes(rest))
+    for array in out:
+        array.flags.writeable = False
+    return out
 
 
 #: Per-joint factors of the twist prior, in :func:`twist_angles` order.

@@ -5,7 +5,7 @@ Usage::
 
     python benchmarks/bench_register.py [--workdir DIR] [--frames 30] [--size 640x480]
         [--motions walk,jumping_jacks,...] [--bodies 2] [--no-track] [--no-crane]
-        [--crane PATH]
+        [--crane PATH] [--decompose]
 
 Tables:
 
@@ -20,7 +20,11 @@ Tables:
 2. The same sequences tracked for ``--frames`` frames from the registered model and from
    the true model (``perfcap.pipeline.track_sequence``): mean joint error over the
    tracked frames and their ratio (bar: 1.5).
-3. The real crane (``../shared/data/vlasic_crane``, frames 0-19, P matrices and
+3. With ``--decompose``: the same tracking from the registered model with parts of it
+   replaced by the truth (its frame-0 surface before the refinement toward the
+   silhouettes; the true shape in the registered pose; the registered shape in the true
+   pose), to tell which part of the registration the gap of table 2 comes from.
+4. The real crane (``../shared/data/vlasic_crane``, frames 0-19, P matrices and
    silhouettes only) through ``snakemake --cores 2``: register -> track -> evaluate;
    mean overlap over the 8 views (bar 4 %), then again with ``Camera1`` held out: the
    overlap of the 7 fitted views and of the held-out one (bar 8 %); wall times.
@@ -156,6 +160,44 @@ def tracked_error(path: Path, model_dir: Path | None) -> float:
     return float(np.mean(errors))
 
 
+def decomposed_models(path: Path, out: Path, motion: str, body: int) -> dict[str, Path]:
+    """The registered model taken apart: model folders of its frame-0 surface before the
+    refinement, the true shape in the registered pose, the registered shape in the true
+    pose (the last three unrefined), written beside ``out``."""
+    from perfcap.articulated import ArticulatedState
+    from perfcap.config import section_defaults
+    from perfcap.dataset import write_model
+    from perfcap.register.subject import pose, shape_subject
+    from perfcap.shape import Shape
+    from perfcap.skeleton import PARENTS
+    from perfcap.synth import make_sequence
+
+    info = json.loads((out / "register.json").read_text())
+    saved = np.load(out / "subject.npz")
+    registered = ArticulatedState(
+        saved["local_rotations"].astype(np.float64), saved["root_translation"].astype(np.float64)
+    )
+    p = section_defaults("synth")
+    p.update(frames=1, motion=motion, start=MOTIONS[motion], shape=shape_for(motion, body))
+    seq = make_sequence(p)
+    rot = seq.rotations[0]
+    local = np.array([rot[j] if PARENTS[j] < 0 else rot[PARENTS[j]].T @ rot[j] for j in range(15)])
+    true = ArticulatedState(local, seq.joints[0, 0] - seq.body.joints[0])
+    fitted = shape_subject(Shape.from_dict(info["shape"]))
+    truth = shape_subject(Shape.from_dict(shape_for(motion, body)))
+    np.testing.assert_allclose(pose(truth, true)[1], seq.joints[0], atol=1e-6)  # the same body
+    models = {}
+    for name, subject, state in (
+        ("unrefined", fitted, registered),
+        ("true shape", truth, registered),
+        ("true pose", fitted, true),
+    ):
+        models[name] = out.parent / "decomposed" / name.replace(" ", "_")
+        vertices, joints = pose(subject, state)
+        write_model(models[name], vertices, subject.faces, joints, subject.weights)
+    return models
+
+
 def run_crane(root: Path, crane: Path, holdout: list[str]) -> dict:
     """The crane through ``snakemake --cores 2`` (optionally with held-out views)."""
     name = "crane_holdout" if holdout else "crane"
@@ -213,6 +255,11 @@ def main() -> None:
     parser.add_argument("--bodies", type=int, default=2, help="bodies per (motion, rig)")
     parser.add_argument("--no-track", action="store_true")
     parser.add_argument("--no-crane", action="store_true")
+    parser.add_argument(
+        "--decompose",
+        action="store_true",
+        help="also track from the registered model with parts of it replaced by the truth",
+    )
     parser.add_argument("--crane", type=Path, default=CRANE)
     args = parser.parse_args()
     size = tuple(int(x) for x in args.size.split("x"))
@@ -258,15 +305,37 @@ def main() -> None:
                 f"{sum(j < 30.0 for j in joints)} of {len(sel) + failed[rig]} under 30 mm"
             )
 
+    tracked: dict[Path, float] = {}  # mean joint error by model folder or dataset
     if not args.no_track:
         print(f"\nTracking {args.frames} frames from the registered model vs the true model")
         print(f"{'motion':<14}{'rig':<9}{'body':>5}{'registered':>11}{'true':>8}{'ratio':>7}")
         for motion, rig, body, path, out, _ in rows:
-            registered = tracked_error(path, out)
-            true = tracked_error(path, None)
+            registered = tracked[out] = tracked_error(path, out)
+            true = tracked[path] = tracked_error(path, None)
             print(
                 f"{motion:<14}{rig:<9}{body:5d}{registered:11.1f}{true:8.1f}"
                 f"{registered / true:7.2f}"
+            )
+
+    if args.decompose:
+        print(
+            f"\nWhere the tracking gap comes from: {args.frames} frames tracked from the "
+            "registered model, its surface unrefined, with the true shape, with the true pose"
+        )
+        print(
+            f"{'motion':<14}{'rig':<9}{'body':>5}{'registered':>11}{'unrefined':>10}"
+            f"{'true shape':>11}{'true pose':>10}{'true':>8}"
+        )
+        for motion, rig, body, path, out, _ in rows:
+            models = decomposed_models(path, out, motion, body)
+            errors = [
+                tracked[out] if out in tracked else tracked_error(path, out),
+                *(tracked_error(path, m) for m in models.values()),
+                tracked[path] if path in tracked else tracked_error(path, None),
+            ]
+            print(
+                f"{motion:<14}{rig:<9}{body:5d}"
+                + "".join(f"{e:{w}.1f}" for e, w in zip(errors, (11, 10, 11, 10, 8), strict=True))
             )
 
     if not args.no_crane and (args.crane / "calibration").is_dir():

@@ -169,7 +169,6 @@ def decomposed_models(path: Path, out: Path, motion: str, body: int) -> dict[str
     from perfcap.dataset import write_model
     from perfcap.register.subject import pose, shape_subject
     from perfcap.shape import Shape
-    from perfcap.skeleton import PARENTS
     from perfcap.synth import make_sequence
 
     info = json.loads((out / "register.json").read_text())
@@ -180,9 +179,7 @@ def decomposed_models(path: Path, out: Path, motion: str, body: int) -> dict[str
     p = section_defaults("synth")
     p.update(frames=1, motion=motion, start=MOTIONS[motion], shape=shape_for(motion, body))
     seq = make_sequence(p)
-    rot = seq.rotations[0]
-    local = np.array([rot[j] if PARENTS[j] < 0 else rot[PARENTS[j]].T @ rot[j] for j in range(15)])
-    true = ArticulatedState(local, seq.joints[0, 0] - seq.body.joints[0])
+    true = seq.state(0)
     fitted = shape_subject(Shape.from_dict(info["shape"]))
     truth = shape_subject(Shape.from_dict(shape_for(motion, body)))
     np.testing.assert_allclose(pose(truth, true)[1], seq.joints[0], atol=1e-6)  # the same body

@@ -493,9 +493,7 @@ def test_a_fit_started_at_the_true_crossed_arms_stays_there(tmp_path):
     pose and shape, the pose and shape fit keeps them: with the upper arms' roll held to
     zero (the full twist prior) it swung the forearms off their elbow hinges instead and
     lengthened them to fill the silhouettes (numbers above)."""
-    from perfcap.articulated import ArticulatedState
     from perfcap.register.subject import observe
-    from perfcap.skeleton import PARENTS
     from perfcap.synth import make_sequence
 
     changes = {"motion": "arms_cross", "start": 45}
@@ -503,9 +501,7 @@ def test_a_fit_started_at_the_true_crossed_arms_stays_there(tmp_path):
     p = section_defaults("synth")
     p.update(frames=1, shape=MAN, **changes)
     seq = make_sequence(p)
-    rot = seq.rotations[0]
-    local = np.array([rot[j] if PARENTS[j] < 0 else rot[PARENTS[j]].T @ rot[j] for j in range(15)])
-    truth = ArticulatedState(local, seq.joints[0, 0] - seq.body.joints[0])
+    truth = seq.state(0)
     masks = frame_masks(ds, 0)
     hull = carve_hull(ds.cameras, masks, frame=0)
     obs = observe(

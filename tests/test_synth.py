@@ -234,3 +234,19 @@ def test_start_heading_and_smoothed_weights(tmp_path: Path):
     moved = np.abs(smooth.body.weights - straight.body.weights).max(axis=1)
     # Blend zones widen; the middle of each part keeps its weights.
     assert 0.05 < np.mean(moved > 0.05) < 0.6
+
+
+def test_a_sequences_state_poses_its_body_as_the_sequence_does():
+    """``Sequence.state``: the articulated model, driven by it, gives the sequence's own
+    joints and skin (a turned start, mid-clip) to rounding."""
+    from perfcap.articulated import pose_articulated
+    from perfcap.synth import make_sequence
+
+    p = section_defaults("synth")
+    p.update(frames=3, motion="kick", start=25, heading=40.0)
+    seq = make_sequence(p)
+    b = seq.body
+    for frame in range(3):
+        vertices, joints, _ = pose_articulated(b.vertices, b.weights, b.joints, seq.state(frame))
+        np.testing.assert_allclose(joints, seq.joints[frame], atol=1e-9)
+        np.testing.assert_allclose(vertices, seq.vertices(frame), atol=1e-9)

@@ -239,6 +239,17 @@ class Sequence:
         b = self.body if body is None else body
         return skin(b.vertices, b.weights, b.joints, self.joints[frame], self.rotations[frame])
 
+    def state(self, frame: int):
+        """The pose at ``frame`` as an :class:`perfcap.articulated.ArticulatedState` of
+        the body's rest joints: each joint's rotation from its parent's frame, and the
+        root's translation."""
+        from perfcap.articulated import ArticulatedState
+        from perfcap.skeleton import PARENTS
+
+        rot = self.rotations[frame]
+        local = np.array([rot[j] if p < 0 else rot[p].T @ rot[j] for j, p in enumerate(PARENTS)])
+        return ArticulatedState(local, self.joints[frame, 0] - self.body.joints[0])
+
     def surface(self, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The visible surface at ``frame``: the body and its helpers (clothing, hair).
 

@@ -15,7 +15,13 @@ from perfcap.evaluate import overlap_errors, surface_error
 from perfcap.hull import carve_hull
 from perfcap.model import build_model
 from perfcap.partition import partition_frame
-from perfcap.refinement import ANCHOR, refine_surface, silhouette_sizes, uniform_laplacian
+from perfcap.refinement import (
+    ANCHOR,
+    refine_over_frames,
+    refine_surface,
+    silhouette_sizes,
+    uniform_laplacian,
+)
 from perfcap.render import render_silhouette
 from perfcap.silhouette import contour_terms, distance_fields
 from perfcap.skeleton import parts_from_weights
@@ -80,6 +86,62 @@ def test_a_refinement_pass_solves_its_normal_equations(sphere_views):
     step = np.abs(expected - start).max()
     assert step > 1e-3
     assert np.abs(got - expected).max() < 1e-4 * step
+
+
+def _turned(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points turned 40 degrees about z and 23 about x around the sphere's centre and
+    moved by (0.15, -0.10, 0.05) m; the rotation."""
+    a, b = np.deg2rad(40.0), np.deg2rad(23.0)
+    rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+    R = rz @ rx
+    return (points - CENTRE) @ R.T + CENTRE + np.array([0.15, -0.10, 0.05]), R
+
+
+def test_a_frames_skinning_carries_the_displacement_into_it(sphere_views):
+    """One frame whose vertices are the reference turned and moved (every skinning
+    matrix the rotation R): the displacement found in reference coordinates, turned by
+    R, is the one the frame's own refinement finds (the Laplacian does not see a
+    rotation), to the solver's tolerance."""
+    start, faces, cameras, _, _ = sphere_views
+    moved, R = _turned(start)
+    truth, _ = _turned(
+        np.asarray(trimesh.creation.icosphere(subdivisions=3).vertices) * RADIUS + CENTRE
+    )
+    fields = distance_fields(cameras, [render_silhouette(c, truth, faces) for c in cameras])
+    own = refine_surface(moved, faces, fields, 2, 4.0, tolerance=1e-10) - moved
+    blend = np.broadcast_to(R, (len(start), 3, 3))
+    d = refine_over_frames([moved], [blend], faces, [fields], 2, 4.0, tolerance=1e-10)
+    assert np.abs(own).max() > 0.02
+    np.testing.assert_allclose(d @ R.T, own, atol=1e-7)
+
+
+def test_one_frames_blob_is_outvoted_by_another_frame(sphere_views):
+    """The true sphere refined toward silhouettes with a 25-pixel blob on one view's
+    outline: alone, the surface bulges toward it (measured 6.0 mm out of the sphere);
+    with a second frame that shows the sphere turned and moved, clean, it stays within
+    1.8 mm (2.0 refined toward clean silhouettes alone: the facets' own error)."""
+    _, faces, cameras, masks, fields = sphere_views
+    truth = np.asarray(trimesh.creation.icosphere(subdivisions=3).vertices) * RADIUS + CENTRE
+    blob = masks[0].copy()
+    ys, xs = np.nonzero(blob)
+    yy, xx = np.mgrid[: blob.shape[0], : blob.shape[1]]
+    blob |= (yy - ys.mean()) ** 2 + (xx - xs.max()) ** 2 < 25**2
+    noisy = distance_fields(cameras, [blob, *masks[1:]])
+    moved, R = _turned(truth)
+    other = distance_fields(cameras, [render_silhouette(c, moved, faces) for c in cameras])
+    blend = np.broadcast_to(R, (len(truth), 3, 3))
+
+    def bulge(x):
+        return float(np.max(np.linalg.norm(x - CENTRE, axis=1) - RADIUS))
+
+    alone = refine_surface(truth, faces, noisy, 2, 4.0)
+    both = truth + refine_over_frames([truth, moved], [None, blend], faces, [noisy, other], 2, 4.0)
+    assert bulge(alone) > 0.004
+    assert bulge(both) < 0.0025
+    assert bulge(both) < 0.4 * bulge(alone)
+    with pytest.raises(ValueError, match="one blend and one set of fields per frame"):
+        refine_over_frames([truth, moved], [None], faces, [noisy, other], 2, 4.0)
 
 
 def test_the_tracked_surface_is_refined_around_an_unchanged_pose():

@@ -11,7 +11,9 @@ of the displacement: a few Gauss-Newton passes of a sparse linear least-squares 
 It is the registration's last step (:func:`perfcap.register.register_frame`: the
 registered surface becomes the subject's shape) and, per frame, the tracker's output
 surface (``track.refine_iterations``): the patch transforms and joints are the tracker's,
-the refined vertices only replace the surface written to the fit.
+the refined vertices only replace the surface written to the fit. Over several frames
+of one skinned body (:func:`refine_over_frames`, the registration's ``refine_frames``)
+one displacement is found for all of them, each frame moving it by its skinning.
 
 The normal equations are symmetric positive definite (the data's 3x3 blocks, the
 bi-Laplacian and a small pull of the displacement to zero), and solved by conjugate
@@ -116,7 +118,7 @@ def refine_surface(
     re-linearised each pass) plus ``smoothness * sum_v |(L d)_v|^2`` scaled by the data's
     mean weight per vertex (so that the balance does not depend on the number of views
     or pixels), with ``L`` the mesh's graph Laplacian, plus :data:`ANCHOR` times that of
-    ``|d|^2``.
+    ``|d|^2``. The one-frame case of :func:`refine_over_frames`.
 
     Parameters
     ----------
@@ -147,36 +149,104 @@ def refine_surface(
     (V, 3) float64, metres
         Refined vertices (same topology).
     """
+    x = np.asarray(vertices, dtype=np.float64)
+    d = refine_over_frames(
+        [x],
+        [None],
+        faces,
+        [fields],
+        iterations,
+        smoothness,
+        silhouette_px,
+        gate,
+        tolerance,
+        sign,
+        smooth,
+    )
+    return x + d
+
+
+def refine_over_frames(
+    vertices: Sequence[np.ndarray],
+    blends: Sequence[np.ndarray | None],
+    faces: np.ndarray,
+    fields: Sequence[Sequence[DistanceField]],
+    iterations: int,
+    smoothness: float,
+    silhouette_px: float = 2.0,
+    gate: float = 0.15,
+    tolerance: float = CG_TOLERANCE,
+    sign: int = 0,
+    smooth=None,
+) -> np.ndarray:
+    """One smooth displacement of a skinned body toward several frames' silhouettes.
+
+    The displacement ``d`` is in the body's reference coordinates (its rest pose); frame
+    ``f`` moves vertex ``v`` by ``M_fv d_v``, where ``M_fv`` is the vertex's blended
+    skinning matrix (linear blend skinning is affine in the rest vertex, so this is
+    exact). Each frame's contour residuals (:func:`perfcap.silhouette.contour_terms`)
+    then pull ``d`` along ``M_fv^T m``, and one frame's noise, a blob or a rim the pose
+    leaves slightly off, is outvoted by the others instead of becoming the shape. The
+    energy, its smoothness and the solve are those of :func:`refine_surface`, with the
+    data of all frames summed.
+
+    Parameters
+    ----------
+    vertices : sequence of (V, 3) float, metres
+        Each frame's posed surface.
+    blends : sequence of (V, 3, 3) float or None
+        Each frame's skinning matrices (None: the identity, the frame is the reference).
+    faces : (F, 3) int
+    fields : sequence of sequences of perfcap.silhouette.DistanceField
+        Each frame's silhouettes.
+    iterations, smoothness, silhouette_px, gate, tolerance, sign, smooth
+        As :func:`refine_surface`; the gate is relative to each frame's own silhouettes.
+
+    Returns
+    -------
+    (V, 3) float64, metres
+        The displacement in reference coordinates (zero when there is no data).
+    """
     import scipy.sparse as sp
     from scipy.sparse.linalg import LinearOperator, cg
 
-    x = np.asarray(vertices, dtype=np.float64).copy()
-    if iterations <= 0 or not fields:
-        return x
-    n = len(x)
+    if len(vertices) != len(blends) or len(vertices) != len(fields):
+        raise ValueError("refine_over_frames: one blend and one set of fields per frame")
+    xs = [np.asarray(v, dtype=np.float64).copy() for v in vertices]
+    n = len(xs[0])
+    total = np.zeros((n, 3))
+    if iterations <= 0 or not any(len(f) for f in fields):
+        return total
     if smooth is None:
         smooth = smoothness_matrix(n, faces)
-    gate_px = float(gate * np.median(silhouette_sizes(fields)))
+    gates = [float(gate * np.median(silhouette_sizes(f))) if len(f) else 0.0 for f in fields]
     for _ in range(iterations):
-        normals = vertex_normals(x, faces)
-        parts = contour_terms(fields, x, normals, faces, silhouette_px, gate_px, 1.0, sign)
-        vertex, offset, direction, weight = (
-            np.concatenate(c) for c in zip(*(p for _, p in parts), strict=True)
-        )
-        if len(vertex) == 0:
-            break
-        # Data blocks: sum w m m^T per vertex (3x3) and sum w s m.
-        wmm = weight[:, None, None] * direction[:, :, None] * direction[:, None, :]
         blocks = np.zeros((n, 3, 3))
-        np.add.at(blocks, vertex, wmm)
         rhs = np.zeros((n, 3))
-        np.add.at(rhs, vertex, -(weight * offset)[:, None] * direction)
+        for x, blend, views, gate_px in zip(xs, blends, fields, gates, strict=True):
+            if not len(views):
+                continue
+            normals = vertex_normals(x, faces)
+            parts = contour_terms(views, x, normals, faces, silhouette_px, gate_px, 1.0, sign)
+            vertex, offset, direction, weight = (
+                np.concatenate(c) for c in zip(*(p for _, p in parts), strict=True)
+            )
+            if blend is not None:
+                # m . (M d) = (M^T m) . d
+                direction = np.einsum("nab,na->nb", blend[vertex], direction)
+            # Data blocks: sum w m m^T per vertex (3x3) and sum w s m.
+            wmm = weight[:, None, None] * direction[:, :, None] * direction[:, None, :]
+            np.add.at(blocks, vertex, wmm)
+            np.add.at(rhs, vertex, -(weight * offset)[:, None] * direction)
         lam = smoothness * float(np.trace(blocks.sum(axis=0)) / n)
         if not lam > 0:
             break
         A = _block_matrix(blocks) + smooth * lam + sp.identity(3 * n, format="csr") * (ANCHOR * lam)
         diagonal = A.diagonal()
         jacobi = LinearOperator(A.shape, matvec=lambda v, dg=diagonal: v / dg, dtype=np.float64)
-        d, _ = cg(A, rhs.ravel(), rtol=tolerance, maxiter=10 * n, M=jacobi)
-        x = x + d.reshape(n, 3)
-    return x
+        step, _ = cg(A, rhs.ravel(), rtol=tolerance, maxiter=10 * n, M=jacobi)
+        step = step.reshape(n, 3)
+        total = total + step
+        for i, blend in enumerate(blends):
+            xs[i] = xs[i] + (step if blend is None else np.einsum("vab,vb->va", blend, step))
+    return total

@@ -164,6 +164,7 @@ register:
   shape_frames: 7
   shape_stride: 3
   refine_iterations: 4
+  refine_frames: false
   smoothness: 4.0
   max_overlap: 25.0
   seed: 0

@@ -460,6 +460,53 @@ def test_unpose_inverts_the_skinning():
     np.testing.assert_allclose(rest, body.vertices, atol=1e-9)
 
 
+def test_the_registered_surface_is_refined_toward_each_frame_in_its_own_pose():
+    """The average 1.8 m body refined toward a heavier, more muscular one's silhouettes
+    (8 views, 320x240) in two poses: with the registered frame alone it is
+    refine_surface of that frame's posed surface, to the byte; with both frames the one
+    displacement, skinned into the second pose, also fits the second frame. Measured
+    surface error, first frame / second frame: unrefined 6.37 / 6.52 mm, the first
+    frame alone 2.65 / 3.43, both 2.69 / 2.57."""
+    from perfcap.refinement import refine_surface
+    from perfcap.render import render_silhouette
+    from perfcap.silhouette import distance_fields
+    from perfcap.synth import make_rig
+
+    model = R.shape_subject(Shape(stature=1.8))
+    truth = R.shape_subject(Shape(stature=1.8, weight=0.85, muscle=0.7, gender=0.8))
+    rng = np.random.default_rng(3)
+    states = []
+    for _ in range(2):
+        state = rest_articulated_state()
+        for j in (3, 4, 9, 10):
+            state = set_direction(state, model.joints, j, j + 1, rng.normal(size=3))
+        states.append(state)
+    filmed = [pose(truth, s)[0] for s in states]
+    cameras = make_rig("ring", 8, 3.5, [1.0, 2.2], 320, 240, np.vstack(filmed))
+    fields = [
+        distance_fields(cameras, [render_silhouette(c, v, truth.faces) for c in cameras])
+        for v in filmed
+    ]
+    options = R.RegisterOptions()
+    alone = R.refine_registered_surface(model, states[:1], fields[:1], options)
+    start = pose(model, states[0])[0]
+    np.testing.assert_array_equal(alone, refine_surface(start, model.faces, fields[0], 4, 4.0))
+    both = R.refine_registered_surface(model, states, fields, options)
+
+    def errors(vertices):
+        rest, _ = R.unpose(model, states[0], vertices)
+        second = pose(R.Subject(rest, model.faces, model.weights, model.joints), states[1])[0]
+        return [
+            1000 * surface_error(v, f, truth.faces)[0]
+            for v, f in zip((vertices, second), filmed, strict=True)
+        ]
+
+    unrefined, (a0, a1), (b0, b1) = errors(start), errors(alone), errors(both)
+    assert min(unrefined) > 5.0
+    assert a0 < 0.5 * unrefined[0] and b0 < 0.5 * unrefined[0], (unrefined, a0, b0)
+    assert b1 < 0.85 * a1 and b1 < 3.5, (a1, b1)
+
+
 # --------------------------------------------------------------------------- bars
 
 
@@ -671,10 +718,12 @@ def _a_lost_later_pose_ends_the_chain(ds, info: dict, model: Path) -> None:
         for k in (0, 3)
     )
     box = observation(*_box_views(1), 1)
-    fit, frames = R.fit_over_frames(best, obs0, [box, obs3], options, info["mean_overlap_pct"])
-    assert frames == [0] and fit is best
-    _, frames = R.fit_over_frames(best, obs0, [obs3, box], options, info["mean_overlap_pct"])
-    assert frames == [0, 3]
+    fit, states, used = R.fit_over_frames(
+        best, obs0, [box, obs3], options, info["mean_overlap_pct"]
+    )
+    assert [o.frame for o in used] == [0] and fit is best and states == [best.state]
+    _, states, used = R.fit_over_frames(best, obs0, [obs3, box], options, info["mean_overlap_pct"])
+    assert [o.frame for o in used] == [0, 3] and len(states) == 2
 
 
 def test_a_later_frame_too_few_views_see_ends_the_frames_refining_the_shape(tmp_path, caplog):

@@ -34,10 +34,13 @@ registered to the first frame. This module makes one from the shape space of
    shape fixed) and then one shape and all the poses are fitted jointly
    (:func:`perfcap.register.fit.fit_shape_frames`). The caller observes those frames
    (:func:`observe`); without them the registered frame's shape stays.
-5. **Free-form refinement** (:func:`perfcap.refinement.refine_surface`): a smooth
+5. **Free-form refinement** (:func:`refine_registered_surface`): a smooth
    displacement of every vertex toward the same two-sided silhouette residuals
    (Laplacian smoothness, sparse least squares), so that loose clothes, a skirt or hair
-   become the subject's shape. The skinning weights stay those of the body.
+   become the subject's shape. The skinning weights stay those of the body. By default
+   toward the registered frame's silhouettes; ``refine_frames`` takes one displacement
+   toward all the shape frames' (skinned into each), which outvotes noise that changes
+   from frame to frame but blurs clothes that move over the body.
 
 The result (:class:`Registration`) is a reference model in the first frame's pose
 (tracking mesh, 15 joints, skinning weights), its rest-pose version, the fitted shape and
@@ -59,7 +62,7 @@ import numpy as np
 from perfcap.articulated import ArticulatedState
 from perfcap.cameras import Camera
 from perfcap.errors import InputError
-from perfcap.refinement import refine_surface
+from perfcap.refinement import refine_over_frames
 from perfcap.register.fit import (
     PoseShapeFit,
     fit_pose_shape,
@@ -84,6 +87,7 @@ from perfcap.register.subject import (
     observe,
     pose,
     shape_subject,
+    skinning_matrices,
     state_from_joints,
     unpose,
 )
@@ -100,6 +104,7 @@ __all__ = [
     "later_frames",
     "moved_onto",
     "observe",
+    "refine_registered_surface",
     "register_frame",
     "register_pose",
     "repose",
@@ -168,6 +173,9 @@ class RegisterOptions:
         motion between them must stay small.
     refine_iterations : int
         Free-form refinement passes (0: none).
+    refine_frames : bool
+        Refine the surface toward the silhouettes of all the frames the shape was fitted
+        to (False: the registered frame's alone); see :func:`refine_registered_surface`.
     smoothness : float
         Weight of the Laplacian smoothness of the refinement's displacement, relative
         to the data.
@@ -196,6 +204,7 @@ class RegisterOptions:
     shape_frames: int = 7
     shape_stride: int = 3
     refine_iterations: int = 4
+    refine_frames: bool = False
     smoothness: float = 4.0
     max_overlap: float = 25.0
     seed: int = 0
@@ -410,25 +419,19 @@ def register_frame(
         )
     seconds["fit"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    frames_used = [frame]
+    states, observations = [best.state], [obs]
     if later and options.shape and options.shape_frames > 1:
-        best, frames_used = fit_over_frames(best, obs, list(later), options, best_overlap)
+        best, states, observations = fit_over_frames(best, obs, list(later), options, best_overlap)
     seconds["frames"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    vertices = best.vertices
-    if options.refine_iterations > 0:
-        vertices = refine_surface(
-            vertices,
-            best.subject.faces,
-            obs.fields,
-            options.refine_iterations,
-            options.smoothness,
-            options.silhouette_px,
-            options.gate,
-        )
+    shape_frames = [o.frame for o in observations]
+    if not options.refine_frames:
+        states, observations = states[:1], observations[:1]
+    fields = [o.fields for o in observations]
+    vertices = refine_registered_surface(best.subject, states, fields, options)
+    rest, rest_joints = unpose(best.subject, best.state, vertices)
     seconds["refine"] = time.perf_counter() - t0
     overlap = view_overlaps(obs.cameras, obs.masks, vertices, best.subject.faces)
-    rest, rest_joints = unpose(best.subject, best.state, vertices)
     return Registration(
         frame=frame,
         vertices=vertices,
@@ -443,8 +446,55 @@ def register_frame(
         score=best_h.score,
         candidates=candidates,
         seconds=seconds,
-        shape_frames=frames_used,
+        shape_frames=shape_frames,
     )
+
+
+def refine_registered_surface(
+    subject: Subject,
+    states: list[ArticulatedState],
+    fields: list[list],
+    options: RegisterOptions,
+) -> np.ndarray:
+    """The registered frame's surface refined toward the silhouettes of the given frames.
+
+    One displacement of the registered frame's surface (the first state), skinned into
+    every other frame (:func:`perfcap.refinement.refine_over_frames`, with each frame's
+    skinning relative to the registered frame's): what all the frames show becomes the
+    shape, what one frame's silhouettes alone show (a blob, a rim its pose leaves a
+    little off) is outvoted. With one frame it is
+    :func:`perfcap.refinement.refine_surface` of the registered frame.
+
+    Parameters
+    ----------
+    subject : Subject
+    states : list of ArticulatedState
+        The registered frame's pose, then the other frames'.
+    fields : list of lists of perfcap.silhouette.DistanceField
+        The same frames' silhouettes (:attr:`Observation.fields`).
+    options : RegisterOptions
+
+    Returns
+    -------
+    (V, 3) float64, metres
+        The registered frame's refined vertices (posed by ``states[0]``).
+    """
+    posed = [pose(subject, s)[0] for s in states]
+    if options.refine_iterations <= 0:
+        return posed[0]
+    first = np.linalg.inv(skinning_matrices(subject, states[0])[0])
+    blends = [None] + [skinning_matrices(subject, s)[0] @ first for s in states[1:]]
+    d = refine_over_frames(
+        posed,
+        blends,
+        subject.faces,
+        fields,
+        options.refine_iterations,
+        options.smoothness,
+        options.silhouette_px,
+        options.gate,
+    )
+    return posed[0] + d
 
 
 #: A later frame whose carried pose fits this much worse than the registered frame
@@ -470,7 +520,7 @@ def fit_over_frames(
     later: list[Observation],
     options: RegisterOptions,
     overlap: float,
-) -> tuple[PoseShapeFit, list[int]]:
+) -> tuple[PoseShapeFit, list[ArticulatedState], list[Observation]]:
     """Refine the shape over the registered frame and later ones.
 
     One frame leaves a joint inside a straight limb undetermined: the silhouettes of a
@@ -496,8 +546,10 @@ def fit_over_frames(
     -------
     fit : PoseShapeFit
         The registered frame's fit with the refined shape.
-    frames : list of int
-        The frames the shape was fitted to.
+    states : list of ArticulatedState
+        The pose of each frame the shape was fitted to, the registered frame's first.
+    observations : list of Observation
+        Those frames.
     """
     states, observations = [best.state], [obs]
     joints = best.joints
@@ -510,13 +562,13 @@ def fit_over_frames(
         observations.append(o)
         joints = fit.joints
     if len(states) == 1:
-        return best, [obs.frame]
+        return best, states, observations
     subject, states, terms = fit_shape_frames(
         best.subject, states, observations, options, FRAME_ITERATIONS
     )
     posed, joints = pose(subject, states[0])
     refined = PoseShapeFit(subject, states[0], posed, joints, best.energy, terms, best.iterations)
-    return refined, [o.frame for o in observations]
+    return refined, list(states), observations
 
 
 def register_pose(

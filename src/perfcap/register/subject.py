@@ -476,12 +476,26 @@ def pose_points(subject: Subject, state: ArticulatedState, index: np.ndarray) ->
     return skin(subject.vertices[index], subject.weights[index], subject.joints, joints, glob)
 
 
+def skinning_matrices(subject: Subject, state: ArticulatedState) -> tuple[np.ndarray, np.ndarray]:
+    """Each vertex's linear blend skinning as an affine map, ``x = A_v r + b_v``.
+
+    Returns
+    -------
+    A : (V, 3, 3) float64
+        The weighted sum of the bones' rotations (not a rotation where weights blend).
+    b : (V, 3) float64, metres
+    """
+    joints, glob = forward_kinematics(subject.joints, state.local_rotations, state.root_translation)
+    offsets = joints - np.einsum("jab,jb->ja", glob, subject.joints)
+    return np.einsum("vj,jab->vab", subject.weights, glob), subject.weights @ offsets
+
+
 def unpose(
     subject: Subject, state: ArticulatedState, posed: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Rest-pose vertices whose linear blend skinning by ``state`` gives ``posed``.
 
-    Skinning is affine per vertex, ``x = A_v v + b_v``; this solves it per vertex.
+    Skinning is affine per vertex (:func:`skinning_matrices`); this solves it per vertex.
 
     Returns
     -------
@@ -489,10 +503,7 @@ def unpose(
     joints : (15, 3) float64, metres
         The subject's rest joints (unchanged).
     """
-    joints, glob = forward_kinematics(subject.joints, state.local_rotations, state.root_translation)
-    offsets = joints - np.einsum("jab,jb->ja", glob, subject.joints)
-    A = np.einsum("vj,jab->vab", subject.weights, glob)
-    b = subject.weights @ offsets
+    A, b = skinning_matrices(subject, state)
     rest = np.linalg.solve(A, (np.asarray(posed) - b)[:, :, None])[:, :, 0]
     return rest, subject.joints.copy()
 

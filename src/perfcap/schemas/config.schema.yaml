@@ -173,6 +173,7 @@ $defs:
       shape_frames: {type: integer, minimum: 1}
       shape_stride: {type: integer, minimum: 1}
       refine_iterations: {type: integer, minimum: 0}
+      refine_frames: {type: boolean}
       smoothness: {type: number, minimum: 0}
       max_overlap: {type: number, exclusiveMinimum: 0}
       seed: {type: integer, minimum: 0}
@@ -397,6 +398,7 @@ properties:
       shape_frames: 7
       shape_stride: 3
       refine_iterations: 4
+      refine_frames: false
       smoothness: 4.0
       max_overlap: 25.0
       seed: 0

@@ -28,6 +28,7 @@ from perfcap.hull import (
     prepare_views,
     read_hull,
     view_values,
+    winding,
     write_hull,
 )
 from perfcap.io import read_mesh_comments
@@ -385,3 +386,21 @@ def test_crane_hull_reprojects_into_the_silhouettes(crane_dir, frame: int) -> No
     # reports >= 99.3 % of the hull inside every silhouette (bound: 2x its 0.7 %).
     assert min(inside) >= 0.985 and np.mean(inside) >= 0.99, inside
     assert min(covered) >= 0.95 and np.mean(covered) >= 0.98, covered
+
+
+def test_winding_tells_outward_inward_and_open_meshes_apart() -> None:
+    """+1 for an outward icosphere, -1 with its faces flipped or its vertices mirrored
+    (the same topology, so the cached closedness must not decide the sign), 0 with one
+    face removed or a face's vertex order broken (an edge then runs the same way in
+    two faces)."""
+    ico = trimesh.creation.icosphere(subdivisions=2)
+    v, f = np.asarray(ico.vertices), np.asarray(ico.faces)
+    assert winding(v, f) == 1
+    assert winding(v * np.array([-1.0, 1.0, 1.0]), f) == -1
+    assert winding(v, f[:, ::-1]) == -1
+    assert winding(v, f[1:]) == 0
+    broken = f.copy()
+    broken[0] = broken[0, ::-1]
+    assert winding(v, broken) == 0
+    assert winding(v, f[:0]) == 0
+    assert winding(v, f) == 1

@@ -507,6 +507,41 @@ def test_the_registered_surface_is_refined_toward_each_frame_in_its_own_pose():
     assert b1 < 0.85 * a1 and b1 < 3.5, (a1, b1)
 
 
+def test_the_closed_bodys_silhouette_terms_need_only_its_camera_facing_triangles():
+    """The fit draws only the triangles facing each camera (the body is closed and wound
+    outward, however posed): for forearms pushed through the chest and a thigh through
+    the other, against another body's silhouettes, the two-sided terms are the same
+    arrays as with every triangle drawn."""
+    from perfcap.articulated import vertex_normals
+    from perfcap.hull import winding
+    from perfcap.render import render_silhouette
+    from perfcap.silhouette import contour_terms, distance_fields
+    from perfcap.synth import make_rig
+
+    body = R.shape_subject(Shape(stature=1.75))
+    other = R.shape_subject(Shape(stature=1.75, weight=0.8))
+    state = rest_articulated_state()
+    for a, b, d in (
+        ("elbow_l", "wrist_l", (-1.0, -0.2, 0.0)),
+        ("elbow_r", "wrist_r", (1.0, -0.2, 0.0)),
+        ("hip_l", "knee_l", (-0.5, -0.3, -1.0)),
+    ):
+        state = set_direction(state, body.joints, J[a], J[b], np.array(d))
+    posed = pose(body, state)[0]
+    assert winding(posed, body.faces) == 1
+    cameras = make_rig("ring", 8, 3.5, [1.0, 2.2], 320, 240, posed)
+    seen = pose(other, state)[0]
+    fields = distance_fields(cameras, [render_silhouette(c, seen, other.faces) for c in cameras])
+    normals = vertex_normals(posed, body.faces)
+    every = contour_terms(fields, posed, normals, body.faces, 2.0, 30.0, 0.5, 0)
+    facing = contour_terms(fields, posed, normals, body.faces, 2.0, 30.0, 0.5, 1)
+    assert [name for name, _ in every] == [name for name, _ in facing]
+    assert all(len(terms[0]) > 100 for _, terms in every)
+    for (_, a), (_, b) in zip(every, facing, strict=True):
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
 # --------------------------------------------------------------------------- bars
 
 

@@ -70,6 +70,7 @@ vertices, and writes a PLY that reads back.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import math
@@ -1358,17 +1359,24 @@ def winding(vertices: np.ndarray, faces: np.ndarray) -> int:
     int
     """
     vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    if len(faces) == 0:
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    if len(faces) == 0 or not _closed(faces.tobytes()):
         return 0
+    return int(np.sign(mesh_volume(vertices, faces)))
+
+
+@functools.lru_cache(maxsize=16)
+def _closed(faces_bytes: bytes) -> bool:
+    """Whether every edge of the ``(F, 3)`` int64 faces is shared by exactly two
+    triangles in opposite directions; cached by topology, which a fit poses and shapes
+    hundreds of times (6 ms for 10,000 faces)."""
+    faces = np.frombuffer(faces_bytes, dtype=np.int64).reshape(-1, 3)
     directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     n = int(faces.max()) + 1
     forward = np.unique(directed[:, 0] * n + directed[:, 1])
     backward = np.unique(directed[:, 1] * n + directed[:, 0])
     # Closed and consistently wound: each directed edge once, and its reverse present.
-    if len(forward) != len(directed) or not np.array_equal(forward, backward):
-        return 0
-    return int(np.sign(mesh_volume(vertices, faces)))
+    return len(forward) == len(directed) and bool(np.array_equal(forward, backward))
 
 
 # ---------------------------------------------------------------------------------------

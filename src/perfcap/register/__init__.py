@@ -62,6 +62,7 @@ import numpy as np
 from perfcap.articulated import ArticulatedState
 from perfcap.cameras import Camera
 from perfcap.errors import InputError
+from perfcap.hull import winding
 from perfcap.refinement import refine_over_frames
 from perfcap.register.fit import (
     PoseShapeFit,
@@ -493,6 +494,7 @@ def refine_registered_surface(
         options.smoothness,
         options.silhouette_px,
         options.gate,
+        sign=winding(posed[0], subject.faces),
     )
     return posed[0] + d
 

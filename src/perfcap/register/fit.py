@@ -18,6 +18,7 @@ from perfcap.articulated import (
     vertex_normals,
 )
 from perfcap.body import forward_kinematics
+from perfcap.hull import winding
 from perfcap.register.subject import (
     FORWARD,
     LEFT,
@@ -112,8 +113,10 @@ def silhouette_terms(
     (:func:`perfcap.silhouette.contour_terms`, gated at ``options.gate`` of the median
     silhouette size)."""
     gate = float(options.gate * np.median(obs.sizes))
+    # A closed mesh's silhouette is its camera-facing triangles' alone: half the drawing.
+    sign = winding(posed, faces)
     return contour_terms(
-        obs.fields, posed, normals, faces, options.silhouette_px, gate, uncovered_weight
+        obs.fields, posed, normals, faces, options.silhouette_px, gate, uncovered_weight, sign
     )
 
 

@@ -181,14 +181,15 @@ def refine_over_frames(
 ) -> np.ndarray:
     """One smooth displacement of a skinned body toward several frames' silhouettes.
 
-    The displacement ``d`` is in the body's reference coordinates (its rest pose); frame
-    ``f`` moves vertex ``v`` by ``M_fv d_v``, where ``M_fv`` is the vertex's blended
-    skinning matrix (linear blend skinning is affine in the rest vertex, so this is
-    exact). Each frame's contour residuals (:func:`perfcap.silhouette.contour_terms`)
-    then pull ``d`` along ``M_fv^T m``, and one frame's noise, a blob or a rim the pose
-    leaves slightly off, is outvoted by the others instead of becoming the shape. The
-    energy, its smoothness and the solve are those of :func:`refine_surface`, with the
-    data of all frames summed.
+    The displacement ``d`` is in the body's reference coordinates (its rest pose, or
+    one of the frames, whose matrices are then None); frame ``f`` moves vertex ``v`` by
+    ``M_fv d_v``, where ``M_fv`` is the vertex's blended skinning matrix relative to the
+    reference (linear blend skinning is affine in the rest vertex, so this is exact).
+    Each frame's contour residuals (:func:`perfcap.silhouette.contour_terms`) then pull
+    ``d`` along ``M_fv^T m``, and one frame's noise, a blob or a rim the pose leaves
+    slightly off, is outvoted by the others instead of becoming the shape. The energy,
+    its smoothness and the solve are those of :func:`refine_surface`, with the data of
+    all frames summed.
 
     Parameters
     ----------

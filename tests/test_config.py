@@ -127,6 +127,13 @@ def test_helpers():
         validate_section(params, "synth")
 
 
+@pytest.mark.parametrize("key", ["shape", "refine_frames"])
+def test_a_registration_switch_must_be_a_boolean(key):
+    params = {**section_defaults("register"), key: "yes"}
+    with pytest.raises(InputError, match=rf"^register.{key}: 'yes' is not of type 'boolean'$"):
+        validate_section(params, "register")
+
+
 def test_library_defaults_match_the_schema():
     """The library's own defaults are the workflow's, so `perfcap` and Snakemake agree."""
     import dataclasses

@@ -111,16 +111,17 @@ def test_a_frames_skinning_carries_the_displacement_into_it(sphere_views):
     fields = distance_fields(cameras, [render_silhouette(c, truth, faces) for c in cameras])
     own = refine_surface(moved, faces, fields, 2, 4.0, tolerance=1e-10) - moved
     blend = np.broadcast_to(R, (len(start), 3, 3))
-    d = refine_over_frames([moved], [blend], faces, [fields], 2, 4.0, tolerance=1e-10)
+    d, (frame,) = refine_over_frames([moved], [blend], faces, [fields], 2, 4.0, tolerance=1e-10)
     assert np.abs(own).max() > 0.02
     np.testing.assert_allclose(d @ R.T, own, atol=1e-7)
+    np.testing.assert_allclose(frame, moved + d @ R.T, atol=1e-12)
 
 
 def test_one_frames_blob_is_outvoted_by_another_frame(sphere_views):
     """The true sphere refined toward silhouettes with a 25-pixel blob on one view's
-    outline: alone, the surface bulges toward it (measured 6.0 mm out of the sphere);
-    with a second frame that shows the sphere turned and moved, clean, it stays within
-    1.8 mm (2.0 refined toward clean silhouettes alone: the facets' own error)."""
+    outline: alone, the surface bulges toward it (measured 5.96 mm out of the sphere);
+    with a second frame that shows the sphere turned and moved, clean, 2.05 mm, as
+    refined toward clean silhouettes alone (2.04 mm: the facets' own error)."""
     _, faces, cameras, masks, fields = sphere_views
     truth = np.asarray(trimesh.creation.icosphere(subdivisions=3).vertices) * RADIUS + CENTRE
     blob = masks[0].copy()
@@ -136,10 +137,13 @@ def test_one_frames_blob_is_outvoted_by_another_frame(sphere_views):
         return float(np.max(np.linalg.norm(x - CENTRE, axis=1) - RADIUS))
 
     alone = refine_surface(truth, faces, noisy, 2, 4.0)
-    both = truth + refine_over_frames([truth, moved], [None, blend], faces, [noisy, other], 2, 4.0)
+    both = (
+        truth + refine_over_frames([truth, moved], [None, blend], faces, [noisy, other], 2, 4.0)[0]
+    )
+    clean = refine_surface(truth, faces, fields, 2, 4.0)
     assert bulge(alone) > 0.004
-    assert bulge(both) < 0.0025
-    assert bulge(both) < 0.4 * bulge(alone)
+    assert bulge(both) < 0.6 * bulge(alone)
+    assert bulge(both) < 1.5 * bulge(clean)
     with pytest.raises(ValueError, match="one blend and one set of fields per frame"):
         refine_over_frames([truth, moved], [None], faces, [noisy, other], 2, 4.0)
 

@@ -517,8 +517,8 @@ def unexplained_support(
         Growth of the previous fit's rendering, turned into pixels per view at the
         fit's median depth.
     sign : int, optional
-        :func:`perfcap.hull.winding` of the faces if known (it depends on the topology
-        only, and costs ~10 ms for a 10,000-triangle model).
+        :func:`perfcap.hull.winding` of the faces if known (its closedness check
+        depends on the topology only and is cached by it).
 
     Returns
     -------

@@ -150,20 +150,10 @@ def refine_surface(
         Refined vertices (same topology).
     """
     x = np.asarray(vertices, dtype=np.float64)
-    d = refine_over_frames(
-        [x],
-        [None],
-        faces,
-        [fields],
-        iterations,
-        smoothness,
-        silhouette_px,
-        gate,
-        tolerance,
-        sign,
-        smooth,
-    )
-    return x + d
+    args = (iterations, smoothness, silhouette_px, gate, tolerance, sign, smooth)
+    # The frame's vertices as the passes moved them, not x + the summed steps: the same
+    # arithmetic as a one-frame refinement always had.
+    return refine_over_frames([x], [None], faces, [fields], *args)[1][0]
 
 
 def refine_over_frames(
@@ -178,13 +168,14 @@ def refine_over_frames(
     tolerance: float = CG_TOLERANCE,
     sign: int = 0,
     smooth=None,
-) -> np.ndarray:
+) -> tuple[np.ndarray, list[np.ndarray]]:
     """One smooth displacement of a skinned body toward several frames' silhouettes.
 
     The displacement ``d`` is in the body's reference coordinates (its rest pose, or
     one of the frames, whose matrices are then None); frame ``f`` moves vertex ``v`` by
-    ``M_fv d_v``, where ``M_fv`` is the vertex's blended skinning matrix relative to the
-    reference (linear blend skinning is affine in the rest vertex, so this is exact).
+    ``M_fv d_v``, where ``M_fv = B_fv B_rv^-1`` with ``B_fv`` the vertex's blended
+    skinning matrix in frame ``f`` and ``B_rv`` the reference's (linear blend skinning
+    is affine in the rest vertex, so this is exact).
     Each frame's contour residuals (:func:`perfcap.silhouette.contour_terms`) then pull
     ``d`` along ``M_fv^T m``, and one frame's noise, a blob or a rim the pose leaves
     slightly off, is outvoted by the others instead of becoming the shape. The energy,
@@ -205,19 +196,21 @@ def refine_over_frames(
 
     Returns
     -------
-    (V, 3) float64, metres
-        The displacement in reference coordinates (zero when there is no data).
+    displacement : (V, 3) float64, metres
+        In reference coordinates (zero when there is no data).
+    vertices : list of (V, 3) float64, metres
+        Each frame's vertices moved by it (pass by pass).
     """
+    if not len(vertices) or len(vertices) != len(blends) or len(vertices) != len(fields):
+        raise ValueError("refine_over_frames: one blend and one set of fields per frame")
     import scipy.sparse as sp
     from scipy.sparse.linalg import LinearOperator, cg
 
-    if len(vertices) != len(blends) or len(vertices) != len(fields):
-        raise ValueError("refine_over_frames: one blend and one set of fields per frame")
     xs = [np.asarray(v, dtype=np.float64).copy() for v in vertices]
     n = len(xs[0])
     total = np.zeros((n, 3))
     if iterations <= 0 or not any(len(f) for f in fields):
-        return total
+        return total, xs
     if smooth is None:
         smooth = smoothness_matrix(n, faces)
     gates = [float(gate * np.median(silhouette_sizes(f))) if len(f) else 0.0 for f in fields]
@@ -250,4 +243,4 @@ def refine_over_frames(
         total = total + step
         for i, blend in enumerate(blends):
             xs[i] = xs[i] + (step if blend is None else np.einsum("vab,vb->va", blend, step))
-    return total
+    return total, xs

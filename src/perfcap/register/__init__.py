@@ -485,7 +485,7 @@ def refine_registered_surface(
         return posed[0]
     first = np.linalg.inv(skinning_matrices(subject, states[0])[0])
     blends = [None] + [skinning_matrices(subject, s)[0] @ first for s in states[1:]]
-    d = refine_over_frames(
+    _, moved = refine_over_frames(
         posed,
         blends,
         subject.faces,
@@ -496,7 +496,7 @@ def refine_registered_surface(
         options.gate,
         sign=winding(posed[0], subject.faces),
     )
-    return posed[0] + d
+    return moved[0]
 
 
 #: A later frame whose carried pose fits this much worse than the registered frame

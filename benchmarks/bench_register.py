@@ -5,7 +5,7 @@ Usage::
 
     python benchmarks/bench_register.py [--workdir DIR] [--frames 30] [--size 640x480]
         [--motions walk,jumping_jacks,...] [--bodies 2] [--no-track] [--no-crane]
-        [--crane PATH] [--decompose]
+        [--crane PATH] [--decompose] [--set KEY=VALUE ...]
 
 Tables:
 
@@ -29,7 +29,10 @@ Tables:
    mean overlap over the 8 views (bar 4 %), then again with ``Camera1`` held out: the
    overlap of the 7 fitted views and of the held-out one (bar 8 %); wall times.
 
-Datasets are rendered into ``--workdir`` once and reused.
+Datasets are rendered into ``--workdir`` once and reused. ``--set`` changes a key of the
+config's ``register`` section (``--set refine_frames=true``; repeatable) for every
+registration, the crane's included; the registered models then go to folders named
+after the changes, beside the defaults'.
 """
 
 from __future__ import annotations
@@ -107,9 +110,10 @@ def make(root: Path, motion: str, rig: str, frames: int, size, body: int = 0) ->
     return out
 
 
-def register_dataset(path: Path, out: Path) -> dict:
-    """Register frame 0 of a dataset into ``out`` (a model folder); the figures."""
-    from perfcap.config import section_defaults
+def register_dataset(path: Path, out: Path, changes: dict | None = None) -> dict:
+    """Register frame 0 of a dataset into ``out`` (a model folder), with ``changes`` to
+    the config's ``register`` section; the figures."""
+    from perfcap.config import section_defaults, validate_section
     from perfcap.dataset import open_dataset
     from perfcap.evaluate import joint_error, surface_error
     from perfcap.hull import carve_hull, write_hull
@@ -118,7 +122,8 @@ def register_dataset(path: Path, out: Path) -> dict:
     from perfcap.stages import frame_masks, run_register
 
     ds = open_dataset(path)
-    params = section_defaults("register")
+    params = {**section_defaults("register"), **(changes or {})}
+    validate_section(params, "register")
     hulls = {}
     frames = ds.frames
     for k in [0, *later_frames(frames, 0, params["shape_frames"], params["shape_stride"])]:
@@ -195,14 +200,20 @@ def decomposed_models(path: Path, out: Path, motion: str, body: int) -> dict[str
     return models
 
 
-def run_crane(root: Path, crane: Path, holdout: list[str]) -> dict:
-    """The crane through ``snakemake --cores 2`` (optionally with held-out views)."""
-    name = "crane_holdout" if holdout else "crane"
+def run_crane(root: Path, crane: Path, holdout: list[str], changes: dict | None = None) -> dict:
+    """The crane through ``snakemake --cores 2`` (optionally with held-out views and
+    changes to the ``register`` section)."""
+    name = ("crane_holdout" if holdout else "crane") + changes_tag(changes)
     work = root / name
     work.mkdir(parents=True, exist_ok=True)
     config = {"datasets": {"crane": {"path": str(crane), "format": "vlasic"}}}
+    overrides = {}
     if holdout:
-        config["datasets"]["crane"]["overrides"] = {"evaluate": {"holdout_views": holdout}}
+        overrides["evaluate"] = {"holdout_views": holdout}
+    if changes:
+        overrides["register"] = dict(changes)
+    if overrides:
+        config["datasets"]["crane"]["overrides"] = overrides
     (work / "config.yaml").write_text(yaml.safe_dump(config))
     start = time.perf_counter()
     subprocess.run(
@@ -242,6 +253,11 @@ def run_crane(root: Path, crane: Path, holdout: list[str]) -> dict:
     return out
 
 
+def changes_tag(changes: dict | None) -> str:
+    """Folder suffix naming the ``--set`` changes (empty without them)."""
+    return "".join(f"_{k}={v}" for k, v in sorted((changes or {}).items()))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/bench_register"))
@@ -258,7 +274,20 @@ def main() -> None:
         help="also track from the registered model with parts of it replaced by the truth",
     )
     parser.add_argument("--crane", type=Path, default=CRANE)
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a change to the config's register section (repeatable)",
+    )
     args = parser.parse_args()
+    from perfcap.config import set_dotted
+
+    changes: dict = {}
+    for assignment in args.set:
+        set_dotted(changes, assignment)
+    tag = changes_tag(changes)
     size = tuple(int(x) for x in args.size.split("x"))
     args.workdir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
@@ -274,9 +303,9 @@ def main() -> None:
         for motion in args.motions.split(","):
             for body in range(args.bodies):
                 path = make(args.workdir, motion, rig, args.frames, size, body)
-                out = path.parent / f"{path.name}_registered" / "model"
+                out = path.parent / f"{path.name}_registered{tag}" / "model"
                 try:
-                    r = register_dataset(path, out)
+                    r = register_dataset(path, out, changes)
                 except Exception as exc:  # a failed registration is a row, not the end
                     print(f"{motion:<14}{rig:<9}{body:5d}  failed: {exc}")
                     failed[rig] += 1
@@ -337,8 +366,8 @@ def main() -> None:
 
     if not args.no_crane and (args.crane / "calibration").is_dir():
         print("\nThe crane (frames 0-19, 8 views 1600x1200) through snakemake --cores 2")
-        plain = run_crane(args.workdir, args.crane, [])
-        held = run_crane(args.workdir, args.crane, ["Camera1"])
+        plain = run_crane(args.workdir, args.crane, [], changes)
+        held = run_crane(args.workdir, args.crane, ["Camera1"], changes)
         print(
             f"all 8 views fitted: mean overlap {plain['overlap']:.2f}% (max frame "
             f"{plain['overlap_max']:.2f}%), registration {plain['register_overlap']:.2f}% "

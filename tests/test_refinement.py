@@ -146,6 +146,8 @@ def test_one_frames_blob_is_outvoted_by_another_frame(sphere_views):
     assert bulge(both) < 1.5 * bulge(clean)
     with pytest.raises(ValueError, match="one blend and one set of fields per frame"):
         refine_over_frames([truth, moved], [None], faces, [noisy, other], 2, 4.0)
+    with pytest.raises(ValueError, match="one blend and one set of fields per frame"):
+        refine_over_frames([], [], faces, [], 2, 4.0)
 
 
 def test_the_tracked_surface_is_refined_around_an_unchanged_pose():

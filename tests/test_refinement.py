@@ -31,14 +31,18 @@ CENTRE = np.array([0.0, 0.0, 1.0])
 RADIUS = 0.33
 
 
+def true_sphere() -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (metres) and faces of the sphere of radius 0.33 m the views see."""
+    ico = trimesh.creation.icosphere(subdivisions=3)
+    return np.asarray(ico.vertices) * RADIUS + CENTRE, np.asarray(ico.faces)
+
+
 @pytest.fixture(scope="module")
 def sphere_views():
     """A sphere of radius 0.33 m seen by a ring of 8 cameras at 640x480, and an
     ellipsoid that is too thin (0.30 m) and too tall (0.36 m) to start from."""
-    ico = trimesh.creation.icosphere(subdivisions=3)
-    unit, faces = np.asarray(ico.vertices), np.asarray(ico.faces)
-    truth = unit * RADIUS + CENTRE
-    start = unit * np.array([0.30, 0.30, 0.36]) + CENTRE
+    truth, faces = true_sphere()
+    start = (truth - CENTRE) / RADIUS * np.array([0.30, 0.30, 0.36]) + CENTRE
     cameras = make_rig("ring", 8, 3.0, [1.0, 1.6], 640, 480, truth)
     masks = [render_silhouette(c, truth, faces) for c in cameras]
     return start, faces, cameras, masks, distance_fields(cameras, masks)
@@ -105,9 +109,7 @@ def test_a_frames_skinning_carries_the_displacement_into_it(sphere_views):
     rotation), to the solver's tolerance."""
     start, faces, cameras, _, _ = sphere_views
     moved, R = _turned(start)
-    truth, _ = _turned(
-        np.asarray(trimesh.creation.icosphere(subdivisions=3).vertices) * RADIUS + CENTRE
-    )
+    truth, _ = _turned(true_sphere()[0])
     fields = distance_fields(cameras, [render_silhouette(c, truth, faces) for c in cameras])
     own = refine_surface(moved, faces, fields, 2, 4.0, tolerance=1e-10) - moved
     blend = np.broadcast_to(R, (len(start), 3, 3))
@@ -123,7 +125,7 @@ def test_one_frames_blob_is_outvoted_by_another_frame(sphere_views):
     with a second frame that shows the sphere turned and moved, clean, 2.05 mm, as
     refined toward clean silhouettes alone (2.04 mm: the facets' own error)."""
     _, faces, cameras, masks, fields = sphere_views
-    truth = np.asarray(trimesh.creation.icosphere(subdivisions=3).vertices) * RADIUS + CENTRE
+    truth = true_sphere()[0]
     blob = masks[0].copy()
     ys, xs = np.nonzero(blob)
     yy, xx = np.mgrid[: blob.shape[0], : blob.shape[1]]

@@ -480,11 +480,13 @@ def refine_registered_surface(
     (V, 3) float64, metres
         The registered frame's refined vertices (posed by ``states[0]``).
     """
-    posed = [pose(subject, s)[0] for s in states]
     if options.refine_iterations <= 0:
-        return posed[0]
-    first = np.linalg.inv(skinning_matrices(subject, states[0])[0])
-    blends = [None] + [skinning_matrices(subject, s)[0] @ first for s in states[1:]]
+        return pose(subject, states[0])[0]
+    posed = [pose(subject, s)[0] for s in states]
+    blends = [None] * len(states)
+    if len(states) > 1:  # the registered frame alone needs no skinning matrices
+        first = np.linalg.inv(skinning_matrices(subject, states[0])[0])
+        blends[1:] = [skinning_matrices(subject, s)[0] @ first for s in states[1:]]
     _, moved = refine_over_frames(
         posed,
         blends,

@@ -167,6 +167,7 @@ register:
   refine_frames: false
   smoothness: 4.0
   max_overlap: 25.0
+  consistent_silhouettes: true
   seed: 0
 
 # Evaluation. Views held out of every fitting stage (hull, partition, registration,

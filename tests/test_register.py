@@ -460,6 +460,51 @@ def test_unpose_inverts_the_skinning():
     np.testing.assert_allclose(rest, body.vertices, atol=1e-9)
 
 
+def test_the_refinement_leaves_out_what_one_camera_alone_sees(tmp_path):
+    """The true surface of a walk seen by 4 views with blobs and holes, refined toward
+    the silhouettes as observed, grows the blobs into the body; toward the consistent
+    ones (:func:`perfcap.silhouette.hull_consistent`) it stays near the truth. The
+    search and the fit keep the observed silhouettes."""
+    from perfcap.hull import winding
+    from perfcap.refinement import refine_surface
+    from perfcap.register.subject import observe
+
+    noise = {"blobs": 3, "blob_radius_px": 10.0, "holes": 3, "hole_radius_px": 6.0}
+    path = synth(
+        tmp_path / "noisy", shape=WOMAN, rig="humaneva", motion="walk", start=12, noise=noise
+    )
+    ds = open_dataset(path)
+    masks = frame_masks(ds, 0)
+    hull = carve_hull(ds.cameras, masks, frame=0)
+    args = (hull.vertices, hull.faces, hull.normals, ds.up, hull.voxel_size, 0, 0)
+    obs = observe(ds.cameras, masks, *args, True)
+    plain = observe(ds.cameras, masks, *args)
+    assert plain.refine_fields is plain.fields
+    for a, b in zip(obs.fields, plain.fields, strict=True):
+        np.testing.assert_array_equal(a.channels, b.channels)
+    tv, tf, _ = read_mesh(ds.groundtruth_mesh_path(0))
+    o = R.RegisterOptions()
+    errors = {}
+    for name, fields in (("observed", obs.fields), ("consistent", obs.refine_fields)):
+        refined = refine_surface(
+            tv,
+            tf,
+            fields,
+            o.refine_iterations,
+            o.smoothness,
+            o.silhouette_px,
+            o.gate,
+            sign=winding(tv, tf),
+        )
+        errors[name] = 1000 * surface_error(refined, tv, tf)[0]
+    print(errors)
+    # Measured: 2.93 mm toward the observed silhouettes (vertices moved up to 20 cm into
+    # the blobs), 1.15 mm toward the consistent ones.
+    assert errors["observed"] > 2.0
+    assert errors["consistent"] < 2.3
+    assert errors["consistent"] < 0.6 * errors["observed"]
+
+
 def test_the_registered_surface_is_refined_toward_each_frame_in_its_own_pose():
     """The average 1.8 m body refined toward a heavier, more muscular one's silhouettes
     (8 views, 320x240) in two poses: with the registered frame alone it is

@@ -229,3 +229,37 @@ def test_projection_jacobian_is_the_pinhole_derivative_and_follows_the_lens():
         np.testing.assert_allclose(jac[:, :, a], fine, rtol=1e-5, atol=1e-3)
     # The lens bends the derivative: the pinhole's would be off by far more than that.
     assert np.abs(jac - np.stack([du, dv], axis=1)).max() > 10.0
+
+
+def test_hull_consistent_silhouettes_lose_the_blobs_one_camera_alone_sees():
+    """Four views of a body, blobs on one and holes in another: each silhouette without
+    the pixels farther than a voxel from the hull's projection (the hull carved from
+    all four) loses most of its blobs and, elsewhere, a pixel or two. The hole's tunnel
+    through the hull removes nothing from the other views."""
+    from perfcap.body import load_body
+    from perfcap.hull import carve_hull
+    from perfcap.render import add_blobs, add_holes
+    from perfcap.silhouette import hull_consistent
+    from perfcap.synth import make_rig
+
+    body = load_body("average", "full")
+    cameras = make_rig("ring", 4, 3.5, [1.0, 2.2], 640, 480, body.vertices)
+    clean = [render_silhouette(c, body.vertices, body.faces) for c in cameras]
+    rng = np.random.default_rng(0)
+    noisy = [m.copy() for m in clean]
+    noisy[0] = add_blobs(noisy[0], 4, 10.0, rng)
+    noisy[1] = add_holes(noisy[1], 4, 6.0, rng)
+    hull = carve_hull(cameras, noisy, frame=0)
+    clean_hull = carve_hull(cameras, clean, frame=0)
+    for camera, observed, true in zip(cameras, noisy, clean, strict=True):
+        kept = hull_consistent(camera, observed, hull.vertices, hull.faces, hull.voxel_size)
+        assert not np.any(kept & ~observed), camera.name
+        # Measured: of the 683 blob pixels 90 are kept (where the other views' bodies
+        # stand behind them); 0-2 pixels of the body are removed in each view.
+        blob = observed & ~true
+        assert np.count_nonzero(kept & blob) <= 0.25 * max(np.count_nonzero(blob), 1)
+        assert np.count_nonzero(observed & true & ~kept) <= 6, camera.name
+        # Clean silhouettes are consistent with their own hull.
+        same = hull_consistent(camera, true, clean_hull.vertices, clean_hull.faces, 0.01)
+        assert np.count_nonzero(true & ~same) <= 3, camera.name
+    assert np.count_nonzero(noisy[0] & ~clean[0]) > 500  # the blobs are there to remove

@@ -19,6 +19,9 @@ The opposite direction, for registration (:mod:`perfcap.register`), where the mo
 shape is still unknown and may be too thin: :func:`uncovered_residuals` pulls the model's
 own outline out to the observed silhouette's outer contour wherever that contour is not
 covered by the rendered model. Together the two terms are a two-sided contour distance.
+That pull also follows a blob out of the body; :func:`hull_consistent` clears the
+silhouette pixels the other views' visual hull does not explain, for the registration's
+free-form refinement.
 """
 
 from __future__ import annotations
@@ -523,3 +526,53 @@ def contour_terms(
         ("outside", (v, s, m, w / max(rim_weight, 1e-12))),
         ("uncovered", (v2, s2, m2, uncovered_weight * w2 / max(n_contour, 1))),
     ]
+
+
+def hull_consistent(
+    camera,
+    mask: np.ndarray,
+    hull_vertices: np.ndarray,
+    hull_faces: np.ndarray,
+    voxel_size: float,
+) -> np.ndarray:
+    """A silhouette without the pixels that no shape seen by the other views explains.
+
+    Every view's silhouette of the true surface lies inside the visual hull's projection
+    into that view (the hull contains the surface); the hull of clean silhouettes projects
+    onto each of them up to its voxels. Silhouette pixels farther than one voxel from
+    the hull's projection are inconsistent with the other views: a foreground blob, a
+    shadow, a segmentation error seen by one camera only. Holes the hull's projection has
+    inside (a tunnel another view's hole carved) are filled first, so they remove nothing.
+
+    Parameters
+    ----------
+    camera : perfcap.cameras.Camera
+    mask : (H, W) bool
+        Observed silhouette.
+    hull_vertices : (V, 3) float, metres
+    hull_faces : (F, 3) int
+        The frame's visual hull, carved from this view among others.
+    voxel_size : float, metres
+        The hull's voxel; its projection at the hull's median depth (at least one pixel)
+        is the distance tolerated.
+
+    Returns
+    -------
+    (H, W) bool
+        ``mask`` with the inconsistent pixels cleared (a subset of it).
+    """
+    import cv2
+    from scipy import ndimage
+
+    from perfcap.render import render_silhouette
+
+    mask = np.asarray(mask, dtype=bool)
+    if not mask.any() or len(hull_faces) == 0:
+        return mask
+    projected = render_silhouette(camera, hull_vertices, hull_faces)
+    projected = ndimage.binary_fill_holes(projected)
+    _, depth = camera.project(np.asarray(hull_vertices, dtype=np.float64))
+    depth = float(np.median(depth[depth > 0])) if np.any(depth > 0) else np.inf
+    tolerance = max(1.0, float(voxel_size) * float(camera.K[0, 0]) / depth)
+    distance = cv2.distanceTransform((~projected).astype(np.uint8), cv2.DIST_L2, 5)
+    return mask & (distance <= tolerance)

@@ -266,7 +266,7 @@ def register_options(params: dict):
     return RegisterOptions(**values)
 
 
-def later_observations(dataset: Dataset, hulls: dict, seed: int) -> list:
+def later_observations(dataset: Dataset, hulls: dict, seed: int, consistent: bool = False) -> list:
     """The later frames whose poses refine the registered shape, observed
     (:func:`perfcap.register.observe`), in frame order.
 
@@ -277,6 +277,8 @@ def later_observations(dataset: Dataset, hulls: dict, seed: int) -> list:
         Each later frame's hull.
     seed : int
         Seed of the hull subsample.
+    consistent : bool
+        As :func:`perfcap.register.observe`'s.
 
     Returns
     -------
@@ -304,6 +306,7 @@ def later_observations(dataset: Dataset, hulls: dict, seed: int) -> list:
                     h.voxel_size,
                     k,
                     seed,
+                    consistent,
                 )
             )
         except InputError as err:
@@ -365,7 +368,11 @@ def run_register(
 
     dataset = open_spec(spec)
     options = register_options(params)
-    later = later_observations(dataset, later_hulls or {}, options.seed) if options.shape else []
+    later = []
+    if options.shape:
+        # Only a refinement over the frames uses the later frames' consistent fields.
+        consistent = options.consistent_silhouettes and options.refine_frames
+        later = later_observations(dataset, later_hulls or {}, options.seed, consistent)
     masks = frame_masks(dataset, frame)
     h = read_hull(hull)
     reg = register_frame(

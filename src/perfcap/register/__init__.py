@@ -182,6 +182,14 @@ class RegisterOptions:
         to the data.
     max_overlap : float, percent
         A best fit with a larger mean overlap error is no plausible registration.
+    consistent_silhouettes : bool
+        Refine the surface toward each silhouette without the pixels farther than a
+        voxel from the visual hull's projection (:func:`perfcap.silhouette.hull_consistent`:
+        what one camera alone sees, a blob or a shadow, which the refinement's free
+        vertices would otherwise make the subject's shape). The search and the fit see
+        the silhouettes as observed: given the cleaned ones too, 3 of 21 noisy 4-view
+        first frames went from under 30 mm to 43-88 mm (the ranking of poses there is
+        that sensitive).
     seed : int
         Seed of the hull subsample.
     """
@@ -208,6 +216,7 @@ class RegisterOptions:
     refine_frames: bool = False
     smoothness: float = 4.0
     max_overlap: float = 25.0
+    consistent_silhouettes: bool = True
     seed: int = 0
 
 
@@ -376,6 +385,7 @@ def register_frame(
         voxel_size,
         frame,
         options.seed,
+        options.consistent_silhouettes,
     )
     subject = shape_subject(Shape(stature=float(np.clip(obs.height, *STATURE_GUESS))))
     seconds["observe"] = time.perf_counter() - t0
@@ -428,7 +438,7 @@ def register_frame(
     shape_frames = [o.frame for o in observations]
     if not options.refine_frames:
         states, observations = states[:1], observations[:1]
-    fields = [o.fields for o in observations]
+    fields = [o.refine_fields for o in observations]
     vertices = refine_registered_surface(best.subject, states, fields, options)
     rest, rest_joints = unpose(best.subject, best.state, vertices)
     seconds["refine"] = time.perf_counter() - t0

@@ -19,6 +19,7 @@ from perfcap.motion import rotation_between
 from perfcap.shape import Shape, shaped_body
 from perfcap.silhouette import (
     distance_field,
+    hull_consistent,
     outer_contour,
 )
 from perfcap.skeleton import CHILDREN, JOINT_NAMES, N_JOINTS, PARENTS
@@ -85,6 +86,9 @@ class Observation:
     masks : list of (H, W) bool
     fields : list of DistanceField
         Outside distance fields of the silhouettes.
+    refine_fields : list of DistanceField
+        Those the free-form refinement moves the surface toward (see :func:`observe`'s
+        ``consistent``).
     contours : list of (n, 2) float
         Outer contour pixels of the silhouettes.
     sizes : (n_views,) float, pixels
@@ -106,6 +110,7 @@ class Observation:
     cameras: list
     masks: list
     fields: list
+    refine_fields: list
     contours: list
     sizes: np.ndarray
     hull_points: np.ndarray
@@ -138,6 +143,7 @@ def observe(
     voxel_size: float,
     frame: int,
     seed: int = 0,
+    consistent: bool = False,
 ) -> Observation:
     """Check that a frame can be registered and prepare its silhouettes and hull.
 
@@ -155,6 +161,10 @@ def observe(
     frame : int
     seed : int
         Seed of the hull subsample.
+    consistent : bool
+        Make the refinement's fields of the silhouettes without the pixels the hull
+        does not explain (:func:`perfcap.silhouette.hull_consistent`: blobs one camera
+        alone sees; 0.1 s a view); otherwise they are ``fields``.
 
     Returns
     -------
@@ -195,6 +205,12 @@ def observe(
     cams = [c for c, _ in seen]
     ms = [m for _, m in seen]
     fields = [distance_field(c, m) for c, m in seen]
+    refine_fields = fields
+    if consistent:
+        refine_fields = [
+            distance_field(c, hull_consistent(c, m, hull_vertices, hull_faces, voxel_size))
+            for c, m in seen
+        ]
     contours = [outer_contour(m) for m in ms]
     sizes = []
     for m in ms:
@@ -207,6 +223,7 @@ def observe(
         cameras=cams,
         masks=ms,
         fields=fields,
+        refine_fields=refine_fields,
         contours=contours,
         sizes=np.asarray(sizes),
         hull_points=np.asarray(hull_vertices[pick], dtype=np.float64),

@@ -176,6 +176,7 @@ $defs:
       refine_frames: {type: boolean}
       smoothness: {type: number, minimum: 0}
       max_overlap: {type: number, exclusiveMinimum: 0}
+      consistent_silhouettes: {type: boolean}
       seed: {type: integer, minimum: 0}
   synth:
     type: object
@@ -401,6 +402,7 @@ properties:
       refine_frames: false
       smoothness: 4.0
       max_overlap: 25.0
+      consistent_silhouettes: true
       seed: 0
   workflow:
     $ref: "#/$defs/workflow"

@@ -141,6 +141,7 @@ track:
   silhouette_px: 2.0
   refine_iterations: 2
   refine_smoothness: 4.0
+  consistent_silhouettes: true
 
 # First-frame registration of the built-in body, for datasets without a model/ folder.
 register:

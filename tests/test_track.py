@@ -445,3 +445,35 @@ def test_a_negative_joint_rigidity_is_named_in_one_line():
         tr.TrackOptions(joint_rigidity=-0.5)
     with pytest.raises(InputError, match=r"^track.joint_rigidity: must be finite and >= 0$"):
         tr.TrackOptions(joint_rigidity=float("nan"))
+
+
+def test_the_output_is_refined_toward_what_the_hull_explains_only_when_asked():
+    """A blob on one of four views: the refinement's fields put its pixels outside the
+    silhouette (the hull carved from all four does not explain them); with the option
+    off, without a refinement or without a hull they are the fit's own fields."""
+    from perfcap.render import add_blobs
+    from perfcap.silhouette import sample
+
+    body = load_body("average", "full")
+    cameras = make_rig("ring", 4, 3.5, [1.0, 2.2], 640, 480, body.vertices)
+    clean = [render_silhouette(c, body.vertices, body.faces) for c in cameras]
+    noisy = [add_blobs(clean[0], 4, 10.0, np.random.default_rng(0)), *clean[1:]]
+    hull = carve_hull(cameras, noisy, frame=0)
+    fields = distance_fields(cameras, noisy)
+    refine = tr.refinement_fields(cameras, noisy, hull, fields, tr.TrackOptions())
+    assert len(refine) == 4
+    v, u = np.nonzero(noisy[0] & ~clean[0])
+    blob = np.column_stack([u, v]).astype(float)
+    assert np.all(sample(fields[0], blob)[0] == 0.0)
+    # Measured: 593 of the 683 blob pixels are outside the refinement's silhouette.
+    assert np.mean(sample(refine[0], blob)[0] > 0.0) > 0.75
+    v, u = np.nonzero(clean[1])
+    body_pixels = np.column_stack([u, v]).astype(float)
+    assert np.count_nonzero(sample(refine[1], body_pixels)[0] > 0.0) <= 6
+    for opts in (
+        tr.TrackOptions(consistent_silhouettes=False),
+        tr.TrackOptions(refine_iterations=0),
+        tr.TrackOptions.paper(),
+    ):
+        assert tr.refinement_fields(cameras, noisy, hull, fields, opts) is fields
+    assert tr.refinement_fields(cameras, noisy, None, fields, tr.TrackOptions()) is fields

@@ -153,7 +153,8 @@ def track_sequence(
                     frame,
                     fields if use else None,
                 )
-            fit = tr.refine_output(fit, pm, fields, opts)
+            refine = tr.refinement_fields(dataset.cameras, masks, hull, fields, opts)
+            fit = tr.refine_output(fit, pm, refine, opts)
         t3 = time.perf_counter()
         state = fit.state
         previous = [previous[-1], fit.surface]

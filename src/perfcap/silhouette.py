@@ -534,6 +534,7 @@ def hull_consistent(
     hull_vertices: np.ndarray,
     hull_faces: np.ndarray,
     voxel_size: float,
+    sign: int = 0,
 ) -> np.ndarray:
     """A silhouette without the pixels that no shape seen by the other views explains.
 
@@ -555,6 +556,10 @@ def hull_consistent(
     voxel_size : float, metres
         The hull's voxel; its projection at the hull's median depth (at least one pixel)
         is the distance tolerated.
+    sign : int
+        :func:`perfcap.hull.winding` of the hull when known (+1 for
+        :func:`perfcap.hull.carve_hull`'s): only its camera-facing triangles are then
+        drawn. 0: all of them.
 
     Returns
     -------
@@ -564,15 +569,47 @@ def hull_consistent(
     import cv2
     from scipy import ndimage
 
-    from perfcap.render import render_silhouette
+    from perfcap.render import face_planes, front_faces, render_silhouette
 
     mask = np.asarray(mask, dtype=bool)
-    if not mask.any() or len(hull_faces) == 0:
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0 or len(hull_faces) == 0:
         return mask
-    projected = render_silhouette(camera, hull_vertices, hull_faces)
-    projected = ndimage.binary_fill_holes(projected)
     _, depth = camera.project(np.asarray(hull_vertices, dtype=np.float64))
     depth = float(np.median(depth[depth > 0])) if np.any(depth > 0) else np.inf
     tolerance = max(1.0, float(voxel_size) * float(camera.K[0, 0]) / depth)
+    if not np.isfinite(tolerance):
+        tolerance = 1.0
+    # Only the silhouette's box matters (grown so that a hole at its edge stays a hole).
+    pad = int(np.ceil(tolerance)) + 2
+    y0, y1 = max(rows[0] - pad, 0), min(rows[-1] + pad + 1, mask.shape[0])
+    x0, x1 = max(cols[0] - pad, 0), min(cols[-1] + pad + 1, mask.shape[1])
+    faces = np.asarray(hull_faces)
+    if sign:
+        faces = faces[front_faces(camera, face_planes(hull_vertices, faces), sign)]
+    projected = render_silhouette(camera, hull_vertices, faces)[y0:y1, x0:x1]
+    projected = ndimage.binary_fill_holes(projected)
     distance = cv2.distanceTransform((~projected).astype(np.uint8), cv2.DIST_L2, 5)
-    return mask & (distance <= tolerance)
+    out = np.zeros_like(mask)
+    out[y0:y1, x0:x1] = mask[y0:y1, x0:x1] & (distance <= tolerance)
+    return out
+
+
+def consistent_fields(
+    cameras: Sequence,
+    masks: Sequence,
+    hull_vertices: np.ndarray,
+    hull_faces: np.ndarray,
+    voxel_size: float,
+    sign: int = 0,
+) -> list[DistanceField]:
+    """:func:`distance_fields` of the silhouettes made :func:`hull_consistent` (``sign``
+    as there)."""
+    fields = []
+    for camera, mask in zip(cameras, masks, strict=True):
+        if mask is not None:
+            kept = hull_consistent(camera, mask, hull_vertices, hull_faces, voxel_size, sign)
+            field = distance_field(camera, kept)
+            if field is not None:
+                fields.append(field)
+    return fields

@@ -586,11 +586,15 @@ class FrameInputs:
         The views' distance fields, when the fit uses them (:func:`needs_fields`).
     hull : perfcap.hull.HullResult or None
         The frame's hull.
+    refine_fields : list of perfcap.silhouette.DistanceField or None
+        Those the output surface is refined toward
+        (:func:`perfcap.track.refinement_fields`).
     """
 
     views: tuple | None
     fields: list | None
     hull: object | None
+    refine_fields: list | None = None
 
 
 def needs_fields(opts) -> bool:
@@ -610,15 +614,18 @@ def read_frame_inputs(
     fits this one (:func:`run_chain`). Parameters as :func:`run_frame`.
     """
     from perfcap.hull import read_hull
-    from perfcap.track import TrackOptions
+    from perfcap.track import TrackOptions, refinement_fields
 
+    opts = TrackOptions(**track)
     views = frame_views(dataset, frame) if dataset is not None else None
     fields = None
-    if views is not None and needs_fields(TrackOptions(**track)):
+    if views is not None and needs_fields(opts):
         from perfcap.silhouette import distance_fields
 
         fields = distance_fields(views[0].cameras, views[1])
-    return FrameInputs(views, fields, read_hull(hull) if hull is not None else None)
+    h = read_hull(hull) if hull is not None else None
+    refine = refinement_fields(views[0].cameras, views[1], h, fields, opts) if fields else fields
+    return FrameInputs(views, fields, h, refine)
 
 
 def run_frame(
@@ -992,8 +999,7 @@ def run_track(
         ``patch_model(loaded)`` if already made (it is the same for every frame).
     inputs : FrameInputs, optional
         The frame's views, distance fields and hull if already read
-        (:func:`read_frame_inputs`); without them the views and fields are read here, and
-        the hull only if a recovery needs it.
+        (:func:`read_frame_inputs`); without them they are read here.
 
     Returns
     -------
@@ -1029,7 +1035,7 @@ def run_track(
     if len(prev["patch_t"]) != Np:
         raise InputError(f"{previous}: has {len(prev['patch_t'])} patches, the model {Np}")
     if inputs is None:
-        inputs = read_frame_inputs(dataset, frame, None, params)
+        inputs = read_frame_inputs(dataset, frame, hull, params)
     tg, rejected = _fit_targets(
         opts.method, targets, inputs.hull if inputs.hull is not None else hull
     )
@@ -1081,7 +1087,7 @@ def run_track(
                     silhouettes,
                     options,
                 )
-        result = refine_output(result, pm, fields, opts)
+        result = refine_output(result, pm, inputs.refine_fields, opts)
     extra = dict(getattr(result, "extra", None) or {})
     if result.tracked_vertices is not None:
         extra["tracked_vertices"] = np.asarray(result.tracked_vertices, np.float32)

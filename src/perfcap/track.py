@@ -250,6 +250,10 @@ class TrackOptions:
         is refined, and the next frame starts from the tracker's own surface.
     refine_smoothness : float
         Laplacian smoothness of the refinement's displacement, relative to the data.
+    consistent_silhouettes : bool
+        Refine toward the silhouettes without the pixels the frame's visual hull does
+        not explain (:func:`perfcap.silhouette.hull_consistent`: a blob or shadow one
+        camera alone sees); the fit itself sees them as observed.
     """
 
     method: str = "huang2013"
@@ -283,6 +287,7 @@ class TrackOptions:
     silhouette_px: float = 2.0
     refine_iterations: int = 2
     refine_smoothness: float = 4.0
+    consistent_silhouettes: bool = True
 
     @classmethod
     def paper(cls, **changes) -> TrackOptions:
@@ -1724,6 +1729,38 @@ def track_frame(
     kept.seconds = result.seconds + (second.seconds if opts.retry else 0.0)
     kept.timings = dict(result.timings)
     return kept
+
+
+def refinement_fields(
+    cameras: Sequence, masks: Sequence, hull, fields: Sequence | None, opts: TrackOptions
+) -> Sequence | None:
+    """The silhouettes :func:`refine_output` refines toward: ``fields``, or with
+    ``opts.consistent_silhouettes`` those of the silhouettes without what the frame's
+    hull does not explain (:func:`perfcap.silhouette.consistent_fields`).
+
+    Parameters
+    ----------
+    cameras : sequence of perfcap.cameras.Camera
+    masks : sequence of (H, W) bool or None
+    hull : perfcap.hull.HullResult or None
+        The frame's hull, as :func:`perfcap.hull.carve_hull` made it (closed and wound
+        outward, so only its camera-facing triangles are drawn).
+    fields : sequence of perfcap.silhouette.DistanceField or None
+        The frame's distance fields (None: no refinement reads any).
+    opts : TrackOptions
+
+    Returns
+    -------
+    sequence of perfcap.silhouette.DistanceField or None
+    """
+    refines = opts.method == "huang2013" and opts.refine_iterations > 0
+    if not (fields and refines and opts.consistent_silhouettes) or hull is None:
+        return fields
+    if len(hull.faces) == 0:
+        return fields
+    from perfcap.silhouette import consistent_fields
+
+    return consistent_fields(cameras, masks, hull.vertices, hull.faces, hull.voxel_size, 1)
 
 
 def refine_output(

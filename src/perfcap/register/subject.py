@@ -18,8 +18,8 @@ from perfcap.errors import InputError
 from perfcap.motion import rotation_between
 from perfcap.shape import Shape, shaped_body
 from perfcap.silhouette import (
+    consistent_fields,
     distance_field,
-    hull_consistent,
     outer_contour,
 )
 from perfcap.skeleton import CHILDREN, JOINT_NAMES, N_JOINTS, PARENTS
@@ -207,10 +207,7 @@ def observe(
     fields = [distance_field(c, m) for c, m in seen]
     refine_fields = fields
     if consistent:
-        refine_fields = [
-            distance_field(c, hull_consistent(c, m, hull_vertices, hull_faces, voxel_size))
-            for c, m in seen
-        ]
+        refine_fields = consistent_fields(cams, ms, hull_vertices, hull_faces, voxel_size)
     contours = [outer_contour(m) for m in ms]
     sizes = []
     for m in ms:

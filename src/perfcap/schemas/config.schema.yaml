@@ -110,6 +110,7 @@ $defs:
       silhouette_px: {type: number, exclusiveMinimum: 0}
       refine_iterations: {type: integer, minimum: 0}
       refine_smoothness: {type: number, exclusiveMinimum: 0}
+      consistent_silhouettes: {type: boolean}
   shape:
     type: object
     additionalProperties: false
@@ -375,6 +376,7 @@ properties:
       silhouette_px: 2.0
       refine_iterations: 2
       refine_smoothness: 4.0
+      consistent_silhouettes: true
   register:
     $ref: "#/$defs/register"
     description: first-frame registration of the built-in body (datasets without a model)

@@ -460,11 +460,13 @@ def test_unpose_inverts_the_skinning():
     np.testing.assert_allclose(rest, body.vertices, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_the_refinement_leaves_out_what_one_camera_alone_sees(tmp_path):
     """The true surface of a walk seen by 4 views with blobs and holes, refined toward
     the silhouettes as observed, grows the blobs into the body; toward the consistent
     ones (:func:`perfcap.silhouette.hull_consistent`) it stays near the truth. The
-    search and the fit keep the observed silhouettes."""
+    registration's refinement takes the consistent ones; its search and fit keep the
+    observed silhouettes, so the pose is the same either way."""
     from perfcap.hull import winding
     from perfcap.refinement import refine_surface
     from perfcap.register.subject import observe
@@ -503,6 +505,15 @@ def test_the_refinement_leaves_out_what_one_camera_alone_sees(tmp_path):
     assert errors["observed"] > 2.0
     assert errors["consistent"] < 2.3
     assert errors["consistent"] < 0.6 * errors["observed"]
+    # The registration's own refinement takes them (register.consistent_silhouettes):
+    # the same pose, measured surface 3.60 against 4.64 mm, overlap with the observed
+    # silhouettes 5.06 against 6.83%.
+    on, joint_on, surface_on = register(path)
+    off, joint_off, surface_off = register(path, consistent_silhouettes=False)
+    print(joint_on, surface_on, on.mean_overlap, surface_off, off.mean_overlap)
+    assert joint_on == pytest.approx(joint_off, abs=1e-6)
+    assert surface_on < 0.9 * surface_off
+    assert on.mean_overlap < 0.9 * off.mean_overlap
 
 
 def test_the_registered_surface_is_refined_toward_each_frame_in_its_own_pose():

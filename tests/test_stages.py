@@ -478,3 +478,43 @@ def test_the_first_tracked_frame_drops_volume_the_reference_cannot_explain(chain
     far = np.arange(len(fake.vertices)) >= len(surface)
     assert np.all(targets["group"][far] == GROUP_OUTLIER) and np.all(targets["part"][far] == -1)
     assert np.mean(targets["group"][~far] == GROUP_OUTLIER) < 0.05
+
+
+def test_a_frames_inputs_carry_the_refinements_consistent_silhouettes(chain: Path, tmp_path):
+    """The track stage reads with each frame the fields its output surface is refined
+    toward (`track.consistent_silhouettes`): a blob pasted on one silhouette of frame 1
+    lies outside them, inside the fit's own; with the option off they are the fit's."""
+    import shutil
+
+    from perfcap import stages
+    from perfcap.config import section_defaults
+    from perfcap.dataset import (
+        open_dataset,
+        read_silhouette,
+        silhouette_files,
+        write_silhouette,
+    )
+    from perfcap.hull import carve_hull, write_hull
+    from perfcap.silhouette import sample
+
+    data = tmp_path / "ds"
+    shutil.copytree(chain.parents[1] / "ds", data)
+    first = silhouette_files(data, "native", 1)[0]
+    mask = read_silhouette(first)
+    rows, cols = np.nonzero(mask)
+    # A 6 px disc beside the silhouette's box, where no other view sees the body.
+    u0, v0 = int(cols.max()) + 12, int(rows.mean())
+    vv, uu = np.mgrid[: mask.shape[0], : mask.shape[1]]
+    blob = (uu - u0) ** 2 + (vv - v0) ** 2 <= 36
+    write_silhouette(first, mask | blob)
+    ds = open_dataset(data)
+    hull = tmp_path / "hull.ply"
+    write_hull(hull, carve_hull(ds.cameras, stages.frame_masks(ds, 1), 0.015, frame=1))
+    spec = block_spec(data)
+    track = section_defaults("track")
+    inputs = stages.read_frame_inputs(spec, 1, hull, track)
+    pixels = np.column_stack(np.nonzero(blob)[::-1]).astype(float)
+    assert np.all(sample(inputs.fields[0], pixels)[0] == 0.0)
+    assert np.all(sample(inputs.refine_fields[0], pixels)[0] > 0.0)
+    off = stages.read_frame_inputs(spec, 1, hull, {**track, "consistent_silhouettes": False})
+    assert off.refine_fields is off.fields

@@ -477,3 +477,28 @@ def test_the_output_is_refined_toward_what_the_hull_explains_only_when_asked():
     ):
         assert tr.refinement_fields(cameras, noisy, hull, fields, opts) is fields
     assert tr.refinement_fields(cameras, noisy, None, fields, tr.TrackOptions()) is fields
+
+
+def test_tracked_surfaces_on_noisy_views_are_refined_toward_the_consistent_silhouettes(
+    tmp_path,
+):
+    """3 tracked frames of a walk on 4 views with blobs and holes: the output surfaces
+    refined toward the silhouettes the hull explains are closer to the truth than
+    refined toward the observed ones; the joints are the tracker's either way."""
+    params = section_defaults("synth")
+    params.update(motion="walk", start=12, frames=4, width=640, height=480, rig="humaneva")
+    params["noise"].update(blobs=3, blob_radius_px=10.0, holes=3, hole_radius_px=6.0)
+    write_synthetic_dataset(tmp_path / "walk", params, name="walk")
+    ds = open_dataset(tmp_path / "walk")
+    runs = {}
+    for on in (True, False):
+        outs = list(track_sequence(ds, track_options={"consistent_silhouettes": on}))
+        errors = []
+        for out in outs:
+            tv, tf, _ = read_mesh(ds.groundtruth_mesh_path(out.frame))
+            errors.append(1000 * surface_error(out.fit.vertices, tv, tf)[0])
+        runs[on] = (np.mean(errors), np.stack([o.fit.state.joints for o in outs]))
+    print({k: v[0] for k, v in runs.items()})
+    np.testing.assert_array_equal(runs[True][1], runs[False][1])
+    # Measured: 2.28 against 2.51 mm.
+    assert runs[True][0] < 0.95 * runs[False][0]

@@ -543,7 +543,15 @@ def hull_consistent(
     onto each of them up to its voxels. Silhouette pixels farther than one voxel from
     the hull's projection are inconsistent with the other views: a foreground blob, a
     shadow, a segmentation error seen by one camera only. Holes the hull's projection has
-    inside (a tunnel another view's hole carved) are filled first, so they remove nothing.
+    inside (a tunnel another view's hole carved, seen along it) are filled first.
+
+    The other way round it cannot tell: a part one view's silhouette lost (a bite out of
+    its outline, an occluder, a limb outside its image) is carved out of an exact hull,
+    and so cleared from every other view too (a 30 px bite out of one of 4 views' outline
+    clears about 90 pixels from two others). A hull carved with a tolerance of one view
+    (``hull.tolerance: 1``) keeps such parts, but then only what two other views
+    contradict is cleared: on 4 views, none of the blobs of
+    ``tests/test_silhouette.py``'s.
 
     Parameters
     ----------
@@ -559,7 +567,8 @@ def hull_consistent(
     sign : int
         :func:`perfcap.hull.winding` of the hull when known (+1 for
         :func:`perfcap.hull.carve_hull`'s): only its camera-facing triangles are then
-        drawn. 0: all of them.
+        drawn (for a closed mesh either set covers the outline; an open one needs 0).
+        0: all of them.
 
     Returns
     -------

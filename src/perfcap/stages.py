@@ -594,7 +594,7 @@ class FrameInputs:
     views: tuple | None
     fields: list | None
     hull: object | None
-    refine_fields: list | None = None
+    refine_fields: list | None
 
 
 def needs_fields(opts) -> bool:
@@ -664,7 +664,7 @@ def run_frame(
     start = time.perf_counter()
     if previous is None:
         write_reference_targets(model, out_targets)
-        inputs = FrameInputs(None, None, None)
+        inputs = FrameInputs(None, None, None, None)
     else:
         # Both stages read the frame's silhouettes and hull: once.
         if inputs is None:
@@ -983,7 +983,8 @@ def run_track(
     targets : path-like, optional
         ``targets/<frame>.npz`` (``huang2013``).
     hull : path-like, optional
-        ``hull/<frame>.ply`` (the methods without partition).
+        ``hull/<frame>.ply`` (the methods without partition; the refinement's consistent
+        silhouettes, ``track.consistent_silhouettes``; a recovery).
     before_previous : path-like, optional
         ``fit/<frame-2>.npz``: with it the patch tracker starts from a constant-velocity
         prediction (``track.velocity``).

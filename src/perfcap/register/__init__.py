@@ -482,7 +482,7 @@ def refine_registered_surface(
     states : list of ArticulatedState
         The registered frame's pose, then the other frames'.
     fields : list of lists of perfcap.silhouette.DistanceField
-        The same frames' silhouettes (:attr:`Observation.fields`).
+        The same frames' silhouettes (:attr:`Observation.refine_fields`).
     options : RegisterOptions
 
     Returns

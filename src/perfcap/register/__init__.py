@@ -187,8 +187,8 @@ class RegisterOptions:
         voxel from the visual hull's projection (:func:`perfcap.silhouette.hull_consistent`:
         what one camera alone sees, a blob or a shadow, which the refinement's free
         vertices would otherwise make the subject's shape). The search and the fit see
-        the silhouettes as observed: given the cleaned ones too, 3 of 21 noisy 4-view
-        first frames went from under 30 mm to 43-88 mm (the ranking of poses there is
+        the silhouettes as observed: given the cleaned ones too, 4 of 21 noisy 4-view
+        first frames went from under 30 mm to 37-88 mm (the ranking of poses there is
         that sensitive).
     seed : int
         Seed of the hull subsample.

@@ -535,6 +535,7 @@ def hull_consistent(
     hull_faces: np.ndarray,
     voxel_size: float,
     sign: int = 0,
+    planes: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """A silhouette without the pixels that no shape seen by the other views explains.
 
@@ -553,6 +554,12 @@ def hull_consistent(
     contradict is cleared: on 4 views, none of the blobs of
     ``tests/test_silhouette.py``'s.
 
+    The video silhouettes stage has its own agreement step
+    (:func:`perfcap.segment.consistent_masks`): it removes whole components that a hull
+    carved with a tolerance of one view hardly covers and fills holes under it, before
+    any hull is carved; this one clears pixels, blobs attached to the body included, of
+    silhouettes from any source, against the frame's own hull.
+
     Parameters
     ----------
     camera : perfcap.cameras.Camera
@@ -569,6 +576,9 @@ def hull_consistent(
         :func:`perfcap.hull.carve_hull`'s): only its camera-facing triangles are then
         drawn (for a closed mesh either set covers the outline; an open one needs 0).
         0: all of them.
+    planes : (normals, corners), optional
+        :func:`perfcap.render.face_planes` of the hull, if already made (they are the
+        same for every view).
 
     Returns
     -------
@@ -584,7 +594,7 @@ def hull_consistent(
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     if len(rows) == 0 or len(hull_faces) == 0:
         return mask
-    _, depth = camera.project(np.asarray(hull_vertices, dtype=np.float64))
+    depth = camera.to_camera(np.asarray(hull_vertices, dtype=np.float64))[:, 2]
     depth = float(np.median(depth[depth > 0])) if np.any(depth > 0) else np.inf
     tolerance = max(1.0, float(voxel_size) * float(camera.K[0, 0]) / depth)
     if not np.isfinite(tolerance):
@@ -595,7 +605,8 @@ def hull_consistent(
     x0, x1 = max(cols[0] - pad, 0), min(cols[-1] + pad + 1, mask.shape[1])
     faces = np.asarray(hull_faces)
     if sign:
-        faces = faces[front_faces(camera, face_planes(hull_vertices, faces), sign)]
+        planes = face_planes(hull_vertices, faces) if planes is None else planes
+        faces = faces[front_faces(camera, planes, sign)]
     projected = render_silhouette(camera, hull_vertices, faces)[y0:y1, x0:x1]
     projected = ndimage.binary_fill_holes(projected)
     distance = cv2.distanceTransform((~projected).astype(np.uint8), cv2.DIST_L2, 5)
@@ -614,10 +625,16 @@ def consistent_fields(
 ) -> list[DistanceField]:
     """:func:`distance_fields` of the silhouettes made :func:`hull_consistent` (``sign``
     as there)."""
+    from perfcap.render import face_planes
+
+    hull_vertices = np.asarray(hull_vertices, dtype=np.float64)
+    planes = face_planes(hull_vertices, np.asarray(hull_faces)) if sign else None
     fields = []
     for camera, mask in zip(cameras, masks, strict=True):
         if mask is not None:
-            kept = hull_consistent(camera, mask, hull_vertices, hull_faces, voxel_size, sign)
+            kept = hull_consistent(
+                camera, mask, hull_vertices, hull_faces, voxel_size, sign, planes
+            )
             field = distance_field(camera, kept)
             if field is not None:
                 fields.append(field)

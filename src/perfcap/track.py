@@ -1754,9 +1754,8 @@ def refinement_fields(
     sequence of perfcap.silhouette.DistanceField or None
     """
     refines = opts.method == "huang2013" and opts.refine_iterations > 0
-    if not (fields and refines and opts.consistent_silhouettes) or hull is None:
-        return fields
-    if len(hull.faces) == 0:
+    wanted = fields and refines and opts.consistent_silhouettes
+    if not (wanted and hull is not None and len(hull.faces)):
         return fields
     from perfcap.silhouette import consistent_fields
 

@@ -11,7 +11,10 @@ carving, surface evaluation + marching cubes + refinement), the peak of memory t
 ``tracemalloc`` during one carve and the process's peak resident set size, the hull's
 vertex count, and its accuracy: the smallest IoU between the hull's reprojection and a
 silhouette over the views (synthetic), or the smallest share of the reprojection inside
-the silhouette / of the silhouette covered (crane).
+the silhouette / of the silhouette covered (crane); then the seconds per frame of the
+silhouettes' distance fields the tracker reads (``perfcap.silhouette.distance_fields``)
+and of those its output surface is refined toward (``consistent_fields``, the hull drawn
+from its camera-facing triangles: ``track.consistent_silhouettes``), medians.
 
 Data: the built-in body in a simple pose filmed by a ring of 4, 8 or 16 cameras at
 1024x768 and 1600x1200, and the Vlasic crane (8 views, 1600x1200, frame 0) when
@@ -101,6 +104,7 @@ def worker(config: dict) -> dict:
     import numpy as np
 
     from perfcap.hull import carve_hull
+    from perfcap.silhouette import consistent_fields, distance_fields
 
     cv2.setNumThreads(1)
     if config["data"] == "crane":
@@ -119,6 +123,14 @@ def worker(config: dict) -> dict:
     carve_hull(cameras, masks, voxel_size=voxel)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
+    fields, consistent = [], []
+    for _ in range(config["repeats"]):
+        wall = time.perf_counter()
+        distance_fields(cameras, masks)
+        fields.append(time.perf_counter() - wall)
+        wall = time.perf_counter()
+        consistent_fields(cameras, masks, hull.vertices, hull.faces, hull.voxel_size, 1)
+        consistent.append(time.perf_counter() - wall)
     stats = hull.stats
     phases = [stats.get(k, 0.0) for k in ("seconds_sdf", "seconds_carve", "seconds_surface")]
     total = max(sum(phases), 1e-12)
@@ -131,6 +143,8 @@ def worker(config: dict) -> dict:
         "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "vertices": len(hull.vertices),
         "accuracy": accuracy(cameras, masks, hull, config["data"]),
+        "fields": float(np.median(fields)),
+        "consistent": float(np.median(consistent)),
     }
 
 
@@ -177,7 +191,7 @@ def main() -> None:
     header = (
         f"{'data':<9} {'views':>5} {'image':>9} {'voxel':>6} {'vertices':>8} "
         f"{'s/frame':>7} {'cpu s':>6} {'sdf/carve/surf %':>16} {'peak MB':>7} "
-        f"{'rss MB':>6}  accuracy"
+        f"{'rss MB':>6} {'fields s':>8} {'consist s':>9}  accuracy"
     )
     print(header)
     print("-" * len(header))
@@ -186,8 +200,8 @@ def main() -> None:
         print(
             f"{r['data']:<9} {r['views']:>5} {r['width']:>4}x{r['height']:<4} "
             f"{100 * r['voxel']:>4.1f}cm {r['vertices']:>8} {r['seconds']:>7.3f} "
-            f"{r['cpu']:>6.3f} {r['phases']:>16} {r['peak_mb']:>7.1f} {r['maxrss_mb']:>6.0f}  "
-            f"{r['accuracy']}",
+            f"{r['cpu']:>6.3f} {r['phases']:>16} {r['peak_mb']:>7.1f} {r['maxrss_mb']:>6.0f} "
+            f"{r['fields']:>8.3f} {r['consistent']:>9.3f}  {r['accuracy']}",
             flush=True,
         )
 

@@ -127,11 +127,19 @@ def test_helpers():
         validate_section(params, "synth")
 
 
-@pytest.mark.parametrize("key", ["shape", "refine_frames"])
-def test_a_registration_switch_must_be_a_boolean(key):
-    params = {**section_defaults("register"), key: "yes"}
-    with pytest.raises(InputError, match=rf"^register.{key}: 'yes' is not of type 'boolean'$"):
-        validate_section(params, "register")
+@pytest.mark.parametrize(
+    ("section", "key"),
+    [
+        ("register", "shape"),
+        ("register", "refine_frames"),
+        ("register", "consistent_silhouettes"),
+        ("track", "consistent_silhouettes"),
+    ],
+)
+def test_a_switch_must_be_a_boolean(section, key):
+    params = {**section_defaults(section), key: "yes"}
+    with pytest.raises(InputError, match=rf"^{section}.{key}: 'yes' is not of type 'boolean'$"):
+        validate_section(params, section)
 
 
 def test_library_defaults_match_the_schema():

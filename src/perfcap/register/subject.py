@@ -164,7 +164,7 @@ def observe(
     consistent : bool
         Make the refinement's fields of the silhouettes without the pixels the hull
         does not explain (:func:`perfcap.silhouette.hull_consistent`: blobs one camera
-        alone sees; 0.1 s a view); otherwise they are ``fields``.
+        alone sees; the hull drawn into every view); otherwise they are ``fields``.
 
     Returns
     -------
